@@ -1,0 +1,160 @@
+"""The simulation WebSocket protocol, version 1 (SPEC §5) — the one source of truth.
+
+Every message is a pydantic model tagged by ``type``; the server parses client messages
+with ``parse_client`` and builds server messages from these classes; the tests use the same
+classes, and a test checks the front end's message names against them.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+PROTOCOL_VERSION = 1
+#: a client text frame over this many bytes closes the socket with 1009
+MAX_MESSAGE_BYTES = 64 * 1024
+#: a client sending more than this many messages in one second is cut off (1008)
+MAX_MESSAGES_PER_SECOND = 200
+MAX_FPS = 240.0
+DEFAULT_FPS = 30.0
+
+ErrorCode = Literal["bad_message", "bad_params", "unknown_command", "busy", "rate_limited",
+                    "too_large"]
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ---- client → server ------------------------------------------------------------------------
+
+class Reset(_Msg):
+    """Start a new episode; answered by the initial ``frame``."""
+    type: Literal["reset"]
+    params: dict[str, Any] | None = None
+    seed: Annotated[int, Field(ge=0, lt=2**32)] | None = None
+
+
+class Run(_Msg):
+    """Stream frames at ``fps`` (0 = as fast as possible) until ``done`` or ``pause``."""
+    type: Literal["run"]
+    fps: Annotated[float, Field(ge=0, le=MAX_FPS, allow_inf_nan=False)] = DEFAULT_FPS
+
+
+class Pause(_Msg):
+    type: Literal["pause"]
+
+
+class Step(_Msg):
+    """Advance exactly one step; answered by one ``frame``."""
+    type: Literal["step"]
+
+
+class Set(_Msg):
+    """Change params of the running episode (validated; all-or-nothing)."""
+    type: Literal["set"]
+    params: dict[str, Any]
+
+
+class Command(_Msg):
+    """A sim-specific action (``evaluate`` on every sim); answered by ``result``."""
+    type: Literal["command"]
+    name: Annotated[str, Field(max_length=64)]
+    args: dict[str, Any] = Field(default_factory=dict)
+
+
+ClientMessage = Annotated[Union[Reset, Run, Pause, Step, Set, Command], Field(discriminator="type")]
+_client_adapter: TypeAdapter[ClientMessage] = TypeAdapter(ClientMessage)
+
+
+class BadMessage(ValueError):
+    """A client message that is not valid protocol; ``str()`` says what is wrong."""
+
+
+def parse_client(text: str) -> Reset | Run | Pause | Step | Set | Command:
+    """Parse one client text frame or raise BadMessage with a readable reason."""
+    try:
+        return _client_adapter.validate_json(text)
+    except ValidationError as e:
+        first = e.errors()[0]
+        where = ".".join(str(p) for p in first.get("loc", ()))
+        if first.get("type") == "json_invalid":
+            raise BadMessage(f"not valid JSON: {first.get('msg')}") from None
+        if first.get("type") == "union_tag_invalid" or first.get("type") == "union_tag_not_found":
+            raise BadMessage("unknown or missing message type; expected one of "
+                             "reset, run, pause, step, set, command") from None
+        raise BadMessage(f"{where}: {first.get('msg')}" if where else first.get("msg")) from None
+
+
+# ---- server → client ------------------------------------------------------------------------
+
+class ParamSchema(_Msg):
+    type: Literal["float", "int", "choice", "bool"]
+    default: Any
+    min: float | None = None
+    max: float | None = None
+    choices: list[str] | None = None
+    label: str | None = None
+    help: str | None = None
+
+
+class Ready(_Msg):
+    """First message on connect: the sim's params, their schema, commands and static scene."""
+    type: Literal["ready"] = "ready"
+    protocol: Literal[1] = PROTOCOL_VERSION
+    sim: str
+    params: dict[str, Any]
+    schema_: dict[str, ParamSchema] = Field(alias="schema")
+    commands: list[str]
+    scene: dict[str, Any]
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+class Frame(_Msg):
+    """One step of the episode: ``state`` is the sim's JSON snapshot."""
+    type: Literal["frame"] = "frame"
+    step: int
+    state: dict[str, Any]
+
+
+class Done(_Msg):
+    """The episode (or a command's run) ended."""
+    type: Literal["done"] = "done"
+    summary: dict[str, Any]
+
+
+class Progress(_Msg):
+    """Long work under way (training, evaluation); ``data`` may carry partial results."""
+    type: Literal["progress"] = "progress"
+    task: str
+    done: int
+    total: int
+    data: dict[str, Any] | None = None
+
+
+class Result(_Msg):
+    """The answer to a ``command``."""
+    type: Literal["result"] = "result"
+    name: str
+    data: dict[str, Any]
+
+
+class Error(_Msg):
+    """Something the client sent was refused; the socket stays open unless it says so."""
+    type: Literal["error"] = "error"
+    code: ErrorCode
+    message: str
+
+
+ServerMessage = Annotated[Union[Ready, Frame, Done, Progress, Result, Error],
+                          Field(discriminator="type")]
+server_adapter: TypeAdapter[ServerMessage] = TypeAdapter(ServerMessage)
+
+CLIENT_TYPES = ("reset", "run", "pause", "step", "set", "command")
+SERVER_TYPES = ("ready", "frame", "done", "progress", "result", "error")
+
+
+def dump(msg: _Msg) -> str:
+    """Serialise a server message to the JSON text sent on the wire."""
+    return msg.model_dump_json(by_alias=True, exclude_none=True)

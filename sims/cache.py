@@ -1,0 +1,79 @@
+"""The trained-model cache: ``<data-dir>/models/<sim>-<key>.pt``.
+
+The key hashes the sim's training config and the source of the code that trains it, so a
+change to either retrains; anything else loads in milliseconds.
+"""
+from __future__ import annotations
+
+import hashlib
+import inspect
+import os
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .base import ProgressFn, Sim, no_progress
+
+_LEARN_DIR = Path(__file__).parent / "learn"
+
+
+def code_version(sim_cls: type[Sim]) -> str:
+    """Hash of the sim's module source plus the shared learning code."""
+    h = hashlib.sha256()
+    h.update(inspect.getsource(inspect.getmodule(sim_cls)).encode())
+    for path in sorted(_LEARN_DIR.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(sim_cls: type[Sim]) -> str:
+    h = hashlib.sha256()
+    h.update(repr(sim_cls.config()).encode())
+    h.update(code_version(sim_cls).encode())
+    h.update(torch.__version__.encode())
+    return h.hexdigest()[:16]
+
+
+class ModelCache:
+    """Loads a sim's models from disk or trains them once; safe to share between threads."""
+
+    def __init__(self, root: Path | str):
+        self.root = Path(root)
+        self._locks: dict[str, threading.Lock] = {}
+        self._guard = threading.Lock()
+
+    def path(self, sim_cls: type[Sim]) -> Path:
+        return self.root / f"{sim_cls.id}-{cache_key(sim_cls)}.pt"
+
+    def is_cached(self, sim_cls: type[Sim]) -> bool:
+        return self.path(sim_cls).exists()
+
+    def _lock(self, sim_id: str) -> threading.Lock:
+        with self._guard:
+            return self._locks.setdefault(sim_id, threading.Lock())
+
+    def load_or_train(self, sim_cls: type[Sim], progress: ProgressFn = no_progress) -> Any:
+        path = self.path(sim_cls)
+        with self._lock(sim_cls.id):
+            if path.exists():
+                try:
+                    return torch.load(path, weights_only=True)
+                except Exception:  # a truncated or foreign file: retrain over it
+                    path.unlink(missing_ok=True)
+            models = sim_cls.train(progress)
+            self.root.mkdir(parents=True, exist_ok=True)
+            # write-then-rename so a crash mid-write never leaves a half file behind
+            fd, tmp = tempfile.mkstemp(dir=self.root, suffix=".tmp")
+            os.close(fd)
+            try:
+                torch.save(models, tmp)
+                os.replace(tmp, path)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+            # reload so a cold start and a warm start hand the sim identical objects
+            return torch.load(path, weights_only=True)

@@ -1,0 +1,1 @@
+"""Learning code shared by the sims: small, readable functions named as in the papers."""
