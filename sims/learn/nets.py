@@ -64,7 +64,7 @@ def fit(model: nn.Module, X: np.ndarray, Y: np.ndarray, cfg: FitConfig = FitConf
             value = loss(model(Xt[idx]), Yt[idx])
             value.backward()
             opt.step()
-            total += float(value) * len(idx)
+            total += float(value.detach()) * len(idx)
         last = total / n
         if on_epoch:
             on_epoch(epoch + 1, cfg.epochs)
