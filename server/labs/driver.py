@@ -1,0 +1,181 @@
+"""Grading one submission: open one sandboxed child, run the lab's hidden tests against it.
+
+The driver only needs something with ``session(code)`` — a context manager yielding a child
+with ``call(name, *args)`` — which is exactly :class:`server.grader.Grader`'s interface. Logic
+tests substitute an in-process fake with the same shape.
+"""
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+from contextlib import AbstractContextManager
+from datetime import datetime, timezone
+from typing import Any, Protocol
+
+try:
+    from server.grader import StudentCodeError
+except ImportError:  # TEMPORARY: until the grader package lands (same constructor)
+    class StudentCodeError(Exception):
+        def __init__(self, kind: str, message: str = ""):
+            super().__init__(f"{kind}: {message}")
+            self.kind, self.message = kind, message
+from server.labs.harness import Context, Verdict, Wrong
+from server.labs.models import LabResult, TestResult
+from server.labs.registry import Lab
+
+log = logging.getLogger(__name__)
+
+MAX_CODE_BYTES = 64 * 1024
+#: after one of these the child is gone; later calls are not attempted
+FATAL_KINDS = frozenset({"syntax", "timeout", "memory", "crashed", "output_too_large"})
+
+
+class Child(Protocol):
+    def call(self, name: str, *args: Any) -> Any: ...
+
+
+class Runner(Protocol):
+    def session(self, code: str) -> AbstractContextManager[Child]: ...
+
+
+def explain(err: StudentCodeError, function: str | None) -> str:
+    """A StudentCodeError as a sentence the student can act on."""
+    fn = f"`{function}`" if function else "your code"
+    detail = (err.message or "").strip()
+    if len(detail) > 600:
+        detail = detail[:600] + " …"
+    kind = err.kind
+    if kind == "syntax":
+        return f"Python could not read your code: {detail}. Nothing ran; fix it and resubmit."
+    if kind == "missing_function":
+        return (f"Your code does not define {fn}. Keep the function names and arguments from the "
+                f"starter code.")
+    if kind == "exception":
+        return f"{fn} raised an exception: {detail}"
+    if kind == "timeout":
+        return (f"{fn} ran out of time (the whole submission gets 2 s of CPU and 5 s of wall "
+                f"clock). An endless loop, or a loop over something large?")
+    if kind == "memory":
+        return f"{fn} used more memory than a submission may. Are you building a huge array?"
+    if kind == "output_too_large":
+        return f"{fn} returned (or printed) more than 1 MiB; return just the value asked for."
+    if kind == "crashed":
+        return (f"The process running {fn} ended before it returned a value (exit(), os._exit, "
+                f"or a crash). Return the value instead.")
+    if kind == "bad_output":
+        return (f"{fn} returned something that cannot be sent back as plain data ({detail}). "
+                f"Return numbers and numpy arrays.")
+    return f"{fn} failed ({kind}): {detail}"
+
+
+class _TrackedChild:
+    """``call`` for the tests: remembers the last function called and a fatal failure."""
+
+    def __init__(self, child: Child):
+        self._child = child
+        self.last_function: str | None = None
+        self.fatal: StudentCodeError | None = None
+        self.calls = 0
+
+    def __call__(self, name: str, *args: Any) -> Any:
+        self.last_function = name
+        if self.fatal is not None:
+            raise self.fatal
+        self.calls += 1
+        try:
+            return self._child.call(name, *args)
+        except StudentCodeError as e:
+            if e.kind in FATAL_KINDS:
+                self.fatal = e
+            raise
+
+
+def _now() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+def _result(lab: Lab, submission_id: str, student_id: str, status: str, tests: list[TestResult],
+            started: float, outcome: dict | None = None, message: str | None = None) -> LabResult:
+    return LabResult(
+        id=submission_id, lab_id=lab.id, student_id=student_id, status=status,
+        score=round(sum(t.score for t in tests), 4), max_score=lab.max_score, tests=tests,
+        execution_time=round(time.perf_counter() - started, 4), created_at=_now(),
+        outcome=outcome, message=message)
+
+
+def rejected(lab: Lab, message: str, *, submission_id: str | None = None,
+             student_id: str = "local") -> LabResult:
+    """A submission refused before running (the tests each get 0 with the reason)."""
+    started = time.perf_counter()
+    tests = [TestResult(name=t.name, score=0, max_score=t.max_score, output=f"Not run: {message}",
+                        visibility=t.visibility) for t in lab.tests]
+    return _result(lab, submission_id or new_id(), student_id, "rejected", tests, started,
+                   message=message)
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex
+
+
+def check_code(code: str) -> str | None:
+    """Why this code cannot be graded at all, or None."""
+    if len(code.encode("utf-8", "surrogatepass")) > MAX_CODE_BYTES:
+        return f"the code is larger than {MAX_CODE_BYTES // 1024} KiB."
+    if "\x00" in code:
+        return "the code contains a NUL character."
+    return None
+
+
+def grade(lab: Lab, code: str, runner: Runner, *, submission_id: str | None = None,
+          student_id: str = "local") -> LabResult:
+    """Run every hidden test of ``lab`` against ``code`` in one sandboxed child.
+
+    Raises whatever ``runner.session`` raises when no sandbox can be had
+    (``SandboxUnavailable``): that is the caller's 503, not the student's fault.
+    """
+    submission_id = submission_id or new_id()
+    problem = check_code(code)
+    if problem:
+        return rejected(lab, problem, submission_id=submission_id, student_id=student_id)
+    started = time.perf_counter()
+    ctx = Context(ref=lab.reference)
+    tests: list[TestResult] = []
+    load_error: StudentCodeError | None = None
+    try:
+        with runner.session(code) as child:
+            call = _TrackedChild(child)
+            for test in lab.tests:
+                tests.append(_run_one(test, call, ctx))
+                if call.fatal is not None and call.fatal.kind == "syntax":
+                    load_error = call.fatal
+    except StudentCodeError as e:          # the code failed before any test could run
+        load_error = e
+    if load_error is not None and not any(t.score for t in tests):
+        message = explain(load_error, None)
+        tests = [TestResult(name=t.name, score=0, max_score=t.max_score, output=message,
+                            visibility=t.visibility) for t in lab.tests]
+        return _result(lab, submission_id, student_id, "error", tests, started,
+                       message=message)
+    return _result(lab, submission_id, student_id, "graded", tests, started, ctx.outcome)
+
+
+def _run_one(test, call: _TrackedChild, ctx: Context) -> TestResult:
+    def done(score: float, output: str) -> TestResult:
+        score = max(0.0, min(float(score), test.max_score))
+        return TestResult(name=test.name, score=round(score, 4), max_score=test.max_score,
+                          output=output, visibility=test.visibility)
+
+    if call.fatal is not None:
+        return done(0, "Not run: " + explain(call.fatal, call.last_function))
+    try:
+        verdict: Verdict = test.fn(call, ctx)
+        return done(verdict.score, verdict.output)
+    except Wrong as w:
+        return done(w.score, w.message)
+    except StudentCodeError as e:
+        return done(0, explain(e, call.last_function))
+    except Exception:  # a bug in trusted test code: never the student's fault
+        log.exception("hidden test %r of lab %s failed internally", test.name, "?")
+        return done(0, "The grader hit an internal problem in this test (not caused by your "
+                       "code). Please tell the instructor.")

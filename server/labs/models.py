@@ -1,0 +1,60 @@
+"""The lab result (SPEC §7) — what the API returns, the database stores and the CLI prints."""
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Status = Literal["graded", "error", "rejected"]
+Visibility = Literal["visible", "hidden", "after_due_date", "after_published"]
+
+
+class TestResult(BaseModel):
+    name: str
+    score: float
+    max_score: float
+    output: str
+    """the feedback: what was checked, and what went wrong in words"""
+    visibility: Visibility = "visible"
+
+
+class LabResult(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    id: str
+    lab_id: str
+    student_id: str
+    status: Status
+    """graded: the tests ran (any score) · error: the code could not be run (e.g. a syntax
+    error), so no test could award points · rejected: refused before running (e.g. too large)"""
+    score: float
+    max_score: float
+    tests: list[TestResult]
+    execution_time: float
+    """seconds spent grading (sandbox start-up, the student's calls and the parent's checks)"""
+    created_at: datetime
+    outcome: dict[str, Any] | None = None
+    """data for the result panel's plot (e.g. the DAgger drift per round)"""
+    message: str | None = None
+    """a one-line summary for status error/rejected"""
+
+
+class SubmissionIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    code: str = Field(description="the whole Python source of the submission (≤ 64 KiB)")
+
+
+class LabSummary(BaseModel):
+    id: str
+    title: str
+    chapter: int
+    max_score: float
+
+
+class LabDetail(LabSummary):
+    instructions: str
+    """Markdown"""
+    starter_code: str
+    functions: list[str]
