@@ -1,0 +1,274 @@
+"""The lecture's content: chapter table, fragments, quizzes (SPEC §3)."""
+
+from __future__ import annotations
+
+import html
+import os
+import re
+import sys
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # so the suite runs before the project is installed
+    sys.path.insert(0, str(ROOT))
+
+from server import content  # noqa: E402
+
+# SPEC §3: (id, sims, lab, quiz)
+SPEC_TABLE = [
+    (0, ["road"], None, "q0"),
+    (1, [], None, "q1"),
+    (2, ["bounds"], "dagger-aggregate", "q2"),
+    (3, ["rock"], "mean-vs-mode", "q3"),
+    (4, ["wind"], None, "q4"),
+    (5, ["gail"], None, "q5"),
+    (6, [], "gail-reward", "q6"),
+    (7, ["denoise"], None, "q7"),
+    (8, ["bench"], None, None),
+    (9, [], None, None),
+]
+SIM_IDS = {"road", "bounds", "rock", "wind", "gail", "denoise", "bench"}
+LAB_IDS = {"dagger-aggregate", "mean-vs-mode", "gail-reward"}
+
+SEED_NAME = "lecture-6-imitation-learning-part-2.txt"
+SEED_CANDIDATES = [
+    Path(os.environ["LECTURE_SEED"]) if os.environ.get("LECTURE_SEED") else None,
+    ROOT / "seed" / SEED_NAME,
+    Path("/work/shared/seed") / SEED_NAME,
+]
+RUN = 12  # no run of this many consecutive words may be shared with the seed
+
+
+class _Fragment(HTMLParser):
+    """Collects visible text, widget placeholders, tags used and script presence."""
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.text: list[str] = []
+        self.widgets: list[tuple[str, str]] = []
+        self.tags: list[str] = []
+        self.handlers: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        a = dict(attrs)
+        self.handlers += [k for k in a if k.startswith("on")]
+        classes = (a.get("class") or "").split()
+        for kind, attr in (("sim-widget", "data-sim"), ("lab-widget", "data-lab"),
+                           ("quiz-widget", "data-quiz")):
+            if kind in classes:
+                self.widgets.append((kind, a.get(attr, "")))
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+def parse(fragment: str) -> _Fragment:
+    p = _Fragment()
+    p.feed(fragment)
+    p.close()
+    return p
+
+
+def words(text: str) -> list[str]:
+    text = html.unescape(text).lower().replace("’", "'")
+    return re.findall(r"[^\W_]+(?:'[^\W_]+)?", text)
+
+
+def prose_words(fragment: str) -> list[str]:
+    return words(" ".join(parse(fragment).text))
+
+
+def all_chapter_ids():
+    return [c.id for c in content.chapters()]
+
+
+# --- the chapter table -------------------------------------------------------------------
+
+def test_ten_chapters_in_spec_order_with_their_widgets():
+    got = [(c.id, c.sims, c.lab, c.quiz) for c in content.chapters()]
+    assert got == SPEC_TABLE
+
+
+def test_chapter_metadata_is_complete():
+    slugs = set()
+    for c in content.chapters():
+        assert c.title.strip() and c.summary.strip()
+        assert c.summary.rstrip().endswith("."), c.id
+        assert c.summary.count(". ") == 0, f"chapter {c.id}: summary should be one sentence"
+        slugs.add(c.slug)
+    assert len(slugs) == 10
+
+
+def test_unknown_chapter_and_quiz_raise_keyerror():
+    with pytest.raises(KeyError):
+        content.chapter(10)
+    with pytest.raises(KeyError):
+        content.chapter_html(-1)
+    with pytest.raises(KeyError):
+        content.quiz("q8")
+
+
+def test_lecture_metadata():
+    lec = content.lecture()
+    assert "Imitation Learning" in lec.title
+    assert lec.subtitle and lec.course and lec.prerequisites
+
+
+# --- the fragments ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cid", range(10))
+def test_fragment_has_exactly_the_placeholders_its_metadata_names(cid):
+    meta = content.chapter(cid)
+    frag = parse(content.chapter_html(cid))
+    expected = sorted(
+        [("sim-widget", s) for s in meta.sims]
+        + ([("lab-widget", meta.lab)] if meta.lab else [])
+        + ([("quiz-widget", meta.quiz)] if meta.quiz else [])
+    )
+    assert sorted(frag.widgets) == expected
+
+
+@pytest.mark.parametrize("cid", range(10))
+def test_fragment_is_a_fragment_without_script(cid):
+    src = content.chapter_html(cid)
+    frag = parse(src)
+    assert src.lstrip().startswith(("<section", "<p")), "start at the first <section> or <p>"
+    for banned in ("html", "head", "body", "script", "style", "iframe", "img", "h1"):
+        assert banned not in frag.tags, f"chapter {cid} uses <{banned}>"
+    assert not frag.handlers, f"chapter {cid} has inline event handlers {frag.handlers}"
+    assert "javascript:" not in src.lower()
+
+
+@pytest.mark.parametrize("cid", range(10))
+def test_every_widget_has_a_lead_in_paragraph(cid):
+    src = content.chapter_html(cid)
+    for m in re.finditer(r'<div class="(sim|lab)-widget"', src):
+        before = src[: m.start()].rstrip()
+        assert before.endswith("</p>"), f"chapter {cid}: widget at {m.start()} needs a lead-in"
+        lead = before[before.rfind("<p") :]
+        assert len(prose_words(lead)) >= 25, f"chapter {cid}: lead-in too short"
+
+
+@pytest.mark.parametrize("cid", range(8))
+def test_core_chapters_have_substantial_prose(cid):
+    assert len(prose_words(content.chapter_html(cid))) >= 400
+
+
+@pytest.mark.parametrize("cid", [8, 9])
+def test_closing_chapters_are_complete(cid):
+    assert len(prose_words(content.chapter_html(cid))) >= 250
+
+
+def test_tables_are_html_and_scroll_on_phones():
+    for cid in all_chapter_ids():
+        src = content.chapter_html(cid)
+        n_tables = src.count("<table")
+        assert n_tables == src.count('<div class="table-wrap">'), cid
+    assert "<table" in content.chapter_html(4)  # CARLA / RMA / drone
+    assert "<table" in content.chapter_html(7)  # GMM / CVAE / GAN / diffusion
+    assert "<table" in content.chapter_html(9)  # when to reach for which
+
+
+def test_diagrams_are_html():
+    assert 'class="loop' in content.chapter_html(1)  # DAgger loop
+    assert 'class="stages' in content.chapter_html(4)  # teacher, then student
+    assert 'class="loop' in content.chapter_html(6)  # GAIL loop
+    assert 'class="dchain' in content.chapter_html(7)  # forward / reverse diffusion
+
+
+@pytest.mark.parametrize("needle,cid", [
+    ("ε·H", 0), ("Ross", 0), ("Ross, Gordon", 1), ("D ∪", 1), ("no-regret", 2),
+    ("CARLA", 4), ("RMA", 4), ("Ho and Ermon", 5), ("TRPO", 6), ("−log(1 − D", 6),
+    ("Chi et al.", 7), ("46.9", 7), ("ACT", 7), ("Zhao", 7), ("0.08", 8),
+])
+def test_lecture_facts_are_taught(needle, cid):
+    assert needle in html.unescape(content.chapter_html(cid))
+
+
+def test_css_styles_the_classes_the_fragments_use():
+    css = (ROOT / "static" / "css" / "content.css").read_text(encoding="utf-8")
+    used: set[str] = set()
+    for cid in all_chapter_ids():
+        for cls in re.findall(r'class="([^"]+)"', content.chapter_html(cid)):
+            used.update(cls.split())
+    front_end = {"sim-widget", "lab-widget", "quiz-widget"}  # mounted by the page's JS
+    missing = sorted(c for c in used - front_end if f".{c}" not in css)
+    assert not missing, f"classes without styles: {missing}"
+    assert "@media" in css and "overflow-x" in css
+
+
+# --- quizzes ------------------------------------------------------------------------------
+
+def test_eight_quizzes_one_per_core_chapter():
+    qs = content.quizzes()
+    assert [q.id for q in qs] == [f"q{i}" for i in range(8)]
+    assert [q.chapter for q in qs] == list(range(8))
+    for q in qs:
+        assert content.chapter(q.chapter).quiz == q.id
+
+
+def test_quiz_shape():
+    for q in content.quizzes():
+        assert 3 <= len(q.choices) <= 5
+        assert 0 <= q.answer < len(q.choices)
+        assert len(q.explanations) == len(q.choices)
+        assert len(set(q.choices)) == len(q.choices)
+        assert all(len(words(e)) >= 12 for e in q.explanations), q.id
+
+
+def test_correct_answer_position_varies():
+    positions = [q.answer for q in content.quizzes()]
+    assert len(set(positions)) >= 3
+    assert max(positions.count(p) for p in set(positions)) <= 3
+
+
+def test_public_quiz_leaks_no_key():
+    for q in content.quizzes():
+        pub = q.public()
+        assert set(pub) == {"id", "chapter", "question", "choices"}
+        flat = repr(pub)
+        for e in q.explanations:
+            assert e not in flat
+
+
+def test_quiz_model_rejects_inconsistent_keys():
+    base = dict(id="x", chapter=0, question="?", choices=["a", "b", "c"],
+                explanations=["1", "2", "3"])
+    with pytest.raises(ValueError):
+        content.Quiz(**{**base, "answer": 3})
+    with pytest.raises(ValueError):
+        content.Quiz(**{**base, "answer": 0, "explanations": ["1", "2"]})
+
+
+# --- fresh words --------------------------------------------------------------------------
+
+def _seed_text() -> str:
+    for p in SEED_CANDIDATES:
+        if p is not None and p.is_file():
+            return p.read_text(encoding="utf-8")
+    pytest.skip("seed lecture not available (set LECTURE_SEED)")
+
+
+def _runs(ws: list[str]) -> set[tuple[str, ...]]:
+    return {tuple(ws[i : i + RUN]) for i in range(len(ws) - RUN + 1)}
+
+
+def _our_texts():
+    for c in content.chapters():
+        yield f"chapter {c.id}", prose_words(content.chapter_html(c.id))
+        yield f"chapter {c.id} summary", words(c.title + " " + c.summary)
+    for q in content.quizzes():
+        yield q.id, words(" ".join([q.question, *q.choices, *q.explanations]))
+    lec = content.lecture()
+    yield "lecture", words(" ".join([lec.title, lec.subtitle, lec.prerequisites]))
+
+
+def test_no_twelve_word_run_is_shared_with_the_seed():
+    seed = _runs(words(_seed_text()))
+    for name, ws in _our_texts():
+        shared = _runs(ws) & seed
+        assert not shared, f"{name} repeats the seed: {' '.join(sorted(shared)[0])!r}"
