@@ -31,3 +31,35 @@ def make_sim(model_cache):
         return cls(loaded[sim_id])
 
     return make
+
+
+@pytest.fixture
+def app_factory(tmp_path):
+    """``app_factory(**settings)`` → a FastAPI app on a temp data dir (no grader, no training)."""
+    from server.app import create_app
+    from server.settings import Settings
+
+    def make(**overrides):
+        opts = dict(data_dir=tmp_path / "data", train_on_startup=False, start_grader=False,
+                    models_dir=MODELS_DIR, instructor_token="instructor-secret-for-tests")
+        opts.update(overrides)
+        return create_app(Settings(**opts))
+
+    return make
+
+
+@pytest.fixture
+def client(app_factory):
+    from fastapi.testclient import TestClient
+
+    with TestClient(app_factory()) as c:
+        yield c
+
+
+@pytest.fixture
+def student(client):
+    """A registered student: ``{"id", "name", "token", "headers"}``."""
+    r = client.post("/api/students", json={"name": "Ada"})
+    assert r.status_code == 201
+    body = r.json()
+    return {**body, "headers": {"Authorization": f"Bearer {body['token']}"}}

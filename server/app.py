@@ -1,0 +1,125 @@
+"""The app factory: settings in, a wired FastAPI app out. Only wiring lives here."""
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+import sims
+from sims.cache import ModelCache
+
+from .db import Database
+from .routers import chapters, health, quizzes, students
+from .routers import sims as sims_router
+from .runtime import SimRuntime
+from .settings import Settings
+
+log = logging.getLogger("lecture")
+ROOT = Path(__file__).resolve().parent.parent
+STATIC_DIR = ROOT / "static"
+#: any request body over this is refused with 413 before it is read (lab code has its own 64 KiB cap)
+MAX_BODY_BYTES = 1024 * 1024
+
+#: routers written alongside this module; each is included when its module exists
+OPTIONAL_ROUTERS = ("server.routers.pages", "server.routers.labs")
+
+
+def instructor_token(settings: Settings) -> str:
+    """The instructor token: from the environment, or the data dir, or freshly generated."""
+    if settings.instructor_token:
+        return settings.instructor_token
+    path = settings.data_dir / "instructor-token"
+    if path.exists():
+        return path.read_text().strip()
+    from .auth import new_token
+    token = new_token()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(token + "\n")
+    print(f"Instructor token (saved to {path}): {token}", flush=True)
+    return token
+
+
+def _start_grader(app: FastAPI, settings: Settings) -> None:
+    app.state.grader = None
+    if not settings.start_grader:
+        app.state.grader_error = "the grader was not started (start_grader=False)"
+        return
+    try:
+        from .grader import Grader, Limits
+    except ImportError as e:
+        app.state.grader_error = f"the grader is not installed: {e}"
+        return
+    grader = Grader(limits=Limits(), dev_mode=settings.dev_grader)
+    grader.start()
+    app.state.grader = grader
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        app.state.db.init()
+        app.state.instructor_token = instructor_token(settings)
+        _start_grader(app, settings)
+        if settings.train_on_startup:
+            app.state.runtime.ensure_all()  # in the background: start-up never waits
+        yield
+        app.state.runtime.shutdown()
+        if app.state.grader is not None:
+            app.state.grader.stop()
+
+    app = FastAPI(title="Imitation Learning, Part 2 — lecture server", version="1.0",
+                  lifespan=lifespan,
+                  description="Chapters, quizzes, live simulations (WebSocket protocol v1 at "
+                              "/ws/sims/{id}) and sandboxed code labs.")
+    app.state.settings = settings
+    app.state.db = Database(settings.db_url)
+    app.state.runtime = SimRuntime(ModelCache(settings.models_path), sims.available())
+    app.state.live_sessions = {}
+    app.state.grader = None
+    app.state.instructor_token = settings.instructor_token
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        first = exc.errors()[0] if exc.errors() else {}
+        where = ".".join(str(p) for p in first.get("loc", ()) if p != "body")
+        msg = first.get("msg", "invalid request")
+        return JSONResponse({"detail": f"{where}: {msg}" if where else msg}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 404 and detail == "Not Found":
+            detail = f"Nothing at {request.url.path}; see /docs for the API."
+        return JSONResponse({"detail": detail}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    @app.middleware("http")
+    async def _body_cap(request: Request, call_next):
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > MAX_BODY_BYTES:
+            return JSONResponse({"detail": f"The request body is over {MAX_BODY_BYTES // 1024} KiB; "
+                                           "send less."}, status_code=413)
+        return await call_next(request)
+
+    for module in (health, chapters, quizzes, students, sims_router):
+        app.include_router(module.router)
+    for name in OPTIONAL_ROUTERS:
+        try:
+            app.include_router(importlib.import_module(name).router)
+        except ModuleNotFoundError as e:
+            if e.name != name:
+                raise
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app

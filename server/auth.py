@@ -1,0 +1,93 @@
+"""Identity: random bearer tokens, stored hashed, compared in constant time."""
+from __future__ import annotations
+
+import hashlib
+import hmac
+import secrets
+from dataclasses import dataclass
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from .db import Student, get_db
+
+bearer = HTTPBearer(auto_error=False, description="a student's or the instructor's token")
+
+
+def new_token() -> str:
+    """256 random bits, URL-safe."""
+    return secrets.token_urlsafe(32)
+
+
+def hash_token(token: str) -> str:
+    # tokens carry 256 bits of entropy, so a fast hash is enough (no dictionary to attack)
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def is_instructor_token(request: Request, token: str | None) -> bool:
+    expected = request.app.state.instructor_token
+    return bool(token) and bool(expected) and hmac.compare_digest(token.encode(), expected.encode())
+
+
+def student_for_token(db: Session, token: str | None) -> Student | None:
+    if not token or len(token) > 256:
+        return None
+    digest = hash_token(token)
+    student = db.scalar(select(Student).where(Student.token_hash == digest))
+    if student is None or not hmac.compare_digest(student.token_hash, digest):
+        return None
+    return student
+
+
+def _token(creds: HTTPAuthorizationCredentials | None) -> str | None:
+    return creds.credentials if creds else None
+
+
+def optional_student(creds: HTTPAuthorizationCredentials | None = Depends(bearer),
+                     db: Session = Depends(get_db)) -> Student | None:
+    return student_for_token(db, _token(creds))
+
+
+def current_student(creds: HTTPAuthorizationCredentials | None = Depends(bearer),
+                    db: Session = Depends(get_db)) -> Student:
+    if creds is None:
+        raise HTTPException(401, "Sign in first: send 'Authorization: Bearer <token>' "
+                                 "(POST /api/students gives you a token).",
+                            headers={"WWW-Authenticate": "Bearer"})
+    student = student_for_token(db, creds.credentials)
+    if student is None:
+        raise HTTPException(401, "That token is not valid. Create a student with "
+                                 "POST /api/students or use the token you were given.",
+                            headers={"WWW-Authenticate": "Bearer"})
+    return student
+
+
+def require_instructor(request: Request,
+                       creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+    if not is_instructor_token(request, _token(creds)):
+        raise HTTPException(401, "This needs the instructor token (Authorization: Bearer ...; "
+                                 "see <data-dir>/instructor-token).",
+                            headers={"WWW-Authenticate": "Bearer"})
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: a student, the instructor, or both unknown (never both set)."""
+    student: Student | None
+    instructor: bool
+
+
+def current_student_or_instructor(request: Request,
+                                  creds: HTTPAuthorizationCredentials | None = Depends(bearer),
+                                  db: Session = Depends(get_db)) -> Principal:
+    token = _token(creds)
+    if is_instructor_token(request, token):
+        return Principal(student=None, instructor=True)
+    student = student_for_token(db, token)
+    if student is None:
+        raise HTTPException(401, "Send a student's or the instructor's token as "
+                                 "'Authorization: Bearer <token>'.",
+                            headers={"WWW-Authenticate": "Bearer"})
+    return Principal(student=student, instructor=False)

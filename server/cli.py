@@ -1,0 +1,107 @@
+"""``lecture`` — serve the lecture, grade a lab file, or train the sims' models."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from .app import create_app
+    from .settings import Settings
+
+    if args.dev_grader:
+        logging.getLogger("lecture").warning(
+            "!!! --dev-grader: student code may run WITHOUT the full sandbox. Never use this "
+            "for a class. !!!")
+    settings = Settings(data_dir=Path(args.data_dir), class_mode=args.class_mode,
+                        viser=not args.no_viser, dev_grader=args.dev_grader,
+                        train_on_startup=not args.no_train)
+    print(f"Lecture at http://{args.host}:{args.port}/  (API docs at /docs)", flush=True)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
+                ws_max_size=1024 * 1024)
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    import sims
+    from sims.cache import ModelCache
+
+    ids = args.sims or list(sims.SIMS)
+    unknown = [s for s in ids if s not in sims.SIMS]
+    if unknown:
+        print(f"unknown sim(s): {', '.join(unknown)}; known: {', '.join(sims.SIMS)}", file=sys.stderr)
+        return 2
+    cache = ModelCache(Path(args.data_dir) / "models")
+    if args.force:
+        for path in cache.root.glob("*.pt"):
+            if path.name.split("-")[0] in ids:
+                path.unlink()
+    start = time.perf_counter()
+    for sim_id in ids:
+        cls = sims.load(sim_id)
+        bar = tqdm(total=1, desc=f"{sim_id:8s}", unit="step", leave=True)
+        if cache.is_cached(cls):
+            bar.set_postfix_str("cached")
+
+        def progress(task: str, done: int, total: int, data: dict | None = None) -> None:
+            bar.total = max(total, 1)
+            bar.n = done
+            bar.set_postfix_str(task[:40])
+            bar.refresh()
+
+        t0 = time.perf_counter()
+        cache.load_or_train(cls, progress)
+        bar.n = bar.total
+        bar.set_postfix_str(f"{time.perf_counter() - t0:.1f} s")
+        bar.close()
+    print(f"trained {len(ids)} sim(s) in {time.perf_counter() - start:.1f} s", flush=True)
+    return 0
+
+
+def _grade(args: argparse.Namespace) -> int:
+    from .labs.cli import grade_file
+    return grade_file(args.lab_id, args.file, args.format)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="lecture", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("serve", help="serve the lecture")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--data-dir", default="./lecture-data")
+    s.add_argument("--no-viser", action="store_true", help="do not start the 3-D scene server")
+    s.add_argument("--class-mode", action="store_true", help="require a join code or roster link")
+    s.add_argument("--dev-grader", action="store_true",
+                   help="DANGEROUS: grade even if sandbox layers are missing")
+    s.add_argument("--no-train", action="store_true",
+                   help="do not train missing models at start-up (they train on first use)")
+    s.set_defaults(func=_serve)
+
+    g = sub.add_parser("grade", help="grade a lab file through the sandbox")
+    g.add_argument("lab_id")
+    g.add_argument("file")
+    g.add_argument("--format", choices=("text", "json", "gradescope"), default="text")
+    g.set_defaults(func=_grade)
+
+    t = sub.add_parser("train", help="train and cache the simulations' models")
+    t.add_argument("sims", nargs="*", metavar="SIM_ID")
+    t.add_argument("--data-dir", default="./lecture-data")
+    t.add_argument("--force", action="store_true", help="retrain even if cached")
+    t.set_defaults(func=_train)
+
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One APIRouter per noun; ``server/app.py`` wires them together."""

@@ -1,0 +1,40 @@
+"""Server settings: one frozen object built by the CLI (or a test) and kept on ``app.state``."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+    data_dir: Path = Path("lecture-data")
+    """holds lecture.db, models/ and instructor-token"""
+    database_url: str | None = None
+    """SQLAlchemy URL; default sqlite:///<data_dir>/lecture.db (WAL)"""
+    instructor_token: str | None = Field(default_factory=lambda: os.environ.get("LECTURE_INSTRUCTOR_TOKEN"))
+    """from LECTURE_INSTRUCTOR_TOKEN; generated and written to <data_dir>/instructor-token when absent"""
+    class_mode: bool = False
+    """students need a join code or a roster link to register"""
+    viser: bool = True
+    """start the 3-D scene server (SPEC §9)"""
+    dev_grader: bool = False
+    """LOUD development switch: grade even when sandbox layers are missing"""
+    rate_limit_per_minute: int = 30
+    """lab submissions per student per minute"""
+    train_on_startup: bool = True
+    """train missing sim models in the background at start-up"""
+    models_dir: Path | None = None
+    """trained-model cache; default <data_dir>/models"""
+    start_grader: bool = True
+    """start the sandbox zygote at start-up"""
+
+    @property
+    def models_path(self) -> Path:
+        return self.models_dir or self.data_dir / "models"
+
+    @property
+    def db_url(self) -> str:
+        return self.database_url or f"sqlite:///{self.data_dir / 'lecture.db'}"

@@ -1,0 +1,60 @@
+"""Test helpers that are not fixtures: a tiny deterministic sim for protocol tests."""
+from __future__ import annotations
+
+import numpy as np
+
+from sims.base import Param, Sim
+
+
+class CounterSim(Sim):
+    """A random walk with a drift parameter: small, seeded, and quick to step."""
+
+    id = "counter"
+    title = "Counter"
+    chapter = 0
+    params = {"drift": Param("float", 0.0, min=-1.0, max=1.0),
+              "horizon": Param("int", 20, min=1, max=10_000),
+              "mode": Param("choice", "a", choices=("a", "b"))}
+    commands = ("evaluate", "bump")
+    state_commands = ("bump",)
+
+    def scene(self) -> dict:
+        return {"width": 1}
+
+    def reset(self, params, seed):
+        self.p = dict(params)
+        self.rng = np.random.default_rng(seed)
+        self.x, self.t = 0.0, 0
+        return self.state()
+
+    def step(self):
+        self.x += self.p["drift"] + float(self.rng.normal())
+        self.t += 1
+        return self.state()
+
+    def state(self):
+        return {"x": round(self.x, 6), "t": self.t, "drift": self.p["drift"]}
+
+    @property
+    def done(self):
+        return self.t >= self.p["horizon"]
+
+    def summary(self):
+        return {"final": round(self.x, 6), "steps": self.t}
+
+    def command(self, name, args, progress=None):
+        if name == "bump":
+            self.x += 100.0
+            return {"x": self.x}
+        return super().command(name, args, progress)
+
+    def evaluate(self, *, progress=None, episodes=100, seed=0, **params):
+        finals = []
+        for i in range(episodes):
+            self.reset({**self.p, **params}, seed + i)
+            while not self.done:
+                self.step()
+            finals.append(self.x)
+            if progress:
+                progress("evaluate", i + 1, episodes)
+        return {"mean_final": float(np.mean(finals)), "episodes": episodes}

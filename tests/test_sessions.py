@@ -1,0 +1,225 @@
+"""The session runner speaks protocol v1 (SPEC §5) — checked with a tiny counter sim."""
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from helpers import CounterSim
+from server import protocol as P
+
+
+@pytest.fixture
+def ws_client(app_factory):
+    app = app_factory()
+    app.state.runtime.sims["counter"] = CounterSim
+    with TestClient(app) as c:
+        yield c
+
+
+def recv(ws) -> dict:
+    msg = ws.receive_json()
+    P.server_adapter.validate_python(msg)  # every server message obeys the schema
+    return msg
+
+
+def frames_until_done(ws) -> tuple[list[dict], dict]:
+    frames = []
+    while True:
+        msg = recv(ws)
+        if msg["type"] == "done":
+            return frames, msg
+        assert msg["type"] == "frame", msg
+        frames.append(msg)
+
+
+def test_ready_comes_first_with_schema_and_scene(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        ready = recv(ws)
+    assert ready["type"] == "ready" and ready["protocol"] == 1 and ready["sim"] == "counter"
+    assert ready["schema"]["drift"] == {"type": "float", "default": 0.0, "min": -1.0, "max": 1.0}
+    assert ready["params"] == {"drift": 0.0, "horizon": 20, "mode": "a"}
+    assert ready["commands"] == ["evaluate", "bump"]
+    assert ready["scene"] == {"width": 1}
+
+
+def test_reset_run_streams_frames_then_done(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 3, "params": {"horizon": 5}})
+        first = recv(ws)
+        assert first == {"type": "frame", "step": 0, "state": {"x": 0.0, "t": 0, "drift": 0.0}}
+        ws.send_json({"type": "run", "fps": 0})
+        frames, done = frames_until_done(ws)
+    assert [f["step"] for f in frames] == [1, 2, 3, 4, 5]
+    assert done["summary"]["steps"] == 5
+
+
+def test_same_seed_gives_same_frames(ws_client):
+    runs = []
+    for _ in range(2):
+        with ws_client.websocket_connect("/ws/sims/counter") as ws:
+            recv(ws)
+            ws.send_json({"type": "reset", "seed": 42})
+            recv(ws)
+            ws.send_json({"type": "run", "fps": 0})
+            runs.append(frames_until_done(ws))
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("text, code", [
+    ("{not json", "bad_message"),
+    ('{"type": "teleport"}', "bad_message"),
+    ('{"no_type": 1}', "bad_message"),
+    ('{"type": "run", "fps": -1}', "bad_message"),
+    ('{"type": "run", "fps": 1000}', "bad_message"),
+    ('{"type": "set", "params": {"drift": NaN}}', "bad_params"),
+    ('{"type": "set", "params": {"drift": Infinity}}', "bad_params"),
+    ('{"type": "set", "params": {"drift": 5}}', "bad_params"),
+    ('{"type": "set", "params": {"drift": "fast"}}', "bad_params"),
+    ('{"type": "set", "params": {"horizon": 2.5}}', "bad_params"),
+    ('{"type": "set", "params": {"mode": "c"}}', "bad_params"),
+    ('{"type": "set", "params": {"gravity": 1}}', "bad_params"),
+    ('{"type": "reset", "params": {"drift": true}}', "bad_params"),
+    ('{"type": "command", "name": "fly"}', "unknown_command"),
+    ('{"type": "command", "name": "evaluate", "args": {"episodes": -3}}', "bad_params"),
+])
+def test_bad_messages_get_an_error_and_the_socket_keeps_working(ws_client, text, code):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_text(text)
+        err = recv(ws)
+        assert err["type"] == "error" and err["code"] == code and err["message"]
+        ws.send_json({"type": "reset", "seed": 1})
+        assert recv(ws)["type"] == "frame"
+
+
+def test_rejected_params_change_nothing(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"drift": 0.5}})
+        recv(ws)
+        ws.send_json({"type": "set", "params": {"drift": 0.25, "horizon": -4}})
+        assert recv(ws)["code"] == "bad_params"
+        ws.send_json({"type": "step"})
+        assert recv(ws)["state"]["drift"] == 0.5
+
+
+def test_set_takes_effect_on_the_running_episode(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 10000}})
+        recv(ws)
+        ws.send_json({"type": "run", "fps": 240})
+        assert recv(ws)["state"]["drift"] == 0.0
+        ws.send_json({"type": "set", "params": {"drift": 0.75}})
+        drifts = [recv(ws)["state"]["drift"] for _ in range(20)]
+        assert drifts[-1] == 0.75
+        ws.send_json({"type": "pause"})
+
+
+def test_pause_stops_frames_and_step_advances_one(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 10000}})
+        recv(ws)
+        ws.send_json({"type": "run", "fps": 120})
+        recv(ws)
+        ws.send_json({"type": "pause"})
+        ws.send_json({"type": "command", "name": "evaluate", "args": {"episodes": 2}})
+        # frames already in flight may arrive; after the pause only the command's messages come
+        msgs = []
+        while True:
+            m = recv(ws)
+            msgs.append(m)
+            if m["type"] == "result":
+                break
+        ws.send_json({"type": "step"})
+        after = recv(ws)
+        frames = [m for m in msgs if m["type"] == "frame"]
+        last = frames[-1]["step"] if frames else 1
+        assert after["type"] == "frame" and after["step"] == last + 1
+
+
+def test_evaluate_reports_progress_then_result(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "command", "name": "evaluate",
+                      "args": {"episodes": 3, "seed": 7, "drift": 1.0}})
+        msgs = []
+        while not msgs or msgs[-1]["type"] != "result":
+            msgs.append(recv(ws))
+    assert [m["done"] for m in msgs if m["type"] == "progress"] == [1, 2, 3]
+    assert msgs[-1]["name"] == "evaluate" and msgs[-1]["data"]["episodes"] == 3
+
+
+def test_state_command_answers_result_and_a_fresh_frame(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1})
+        recv(ws)
+        ws.send_json({"type": "command", "name": "bump"})
+        assert recv(ws)["type"] == "result"
+        assert recv(ws)["state"]["x"] == 100.0
+
+
+def test_run_after_done_asks_for_reset(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 1}})
+        recv(ws)
+        ws.send_json({"type": "step"})
+        assert recv(ws)["type"] == "frame"
+        assert recv(ws)["type"] == "done"
+        ws.send_json({"type": "run"})
+        err = recv(ws)
+        assert err["type"] == "error" and "reset" in err["message"]
+
+
+def test_oversize_message_closes_with_1009(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_text(json.dumps({"type": "set", "params": {"x": "a" * (100 * 1024)}}))
+        assert recv(ws)["code"] == "too_large"
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert closed.value.code == 1009
+
+
+def test_flood_gets_rate_limited_then_1008(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        for _ in range(P.MAX_MESSAGES_PER_SECOND + 5):
+            ws.send_json({"type": "pause"})
+        with pytest.raises(WebSocketDisconnect) as closed:
+            while True:
+                msg = ws.receive_json()
+                if msg["type"] == "error":
+                    assert msg["code"] == "rate_limited"
+    assert closed.value.code == 1008
+
+
+def test_unknown_sim_is_refused_clearly(ws_client):
+    with ws_client.websocket_connect("/ws/sims/nope") as ws:
+        msg = ws.receive_json()
+        assert msg["type"] == "error" and "unknown simulation" in msg["message"]
+
+
+def test_disconnect_mid_run_cleans_up(ws_client):
+    app = ws_client.app
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "params": {"horizon": 10000}})
+        recv(ws)
+        ws.send_json({"type": "run", "fps": 60})
+        recv(ws)
+        assert len(app.state.live_sessions) == 1
+    # the server notices the close and drops the session
+    import time
+    for _ in range(100):
+        if not app.state.live_sessions:
+            break
+        time.sleep(0.02)
+    assert app.state.live_sessions == {}
