@@ -1,0 +1,209 @@
+"""Benchmark (not a test): N concurrent sim sessions at 30 fps vs a bare FastAPI WebSocket.
+
+    .venv/bin/python tests/bench/bench_sessions.py [--sessions 200] [--seconds 10] [--sim road]
+
+Starts the real app (uvicorn, loopback, temp data dir, the test model cache) in a
+subprocess, opens N sockets that each `reset` and `run` at 30 fps, and measures on the
+client side: frames/s delivered, the gap between consecutive frames of a session (p50/p99),
+the first frame's latency after `run`, and dropped/closed sessions. Then it runs a bare
+FastAPI endpoint that sends the same number of same-size messages at the same rate per
+connection, measured the same way in the same run — the baseline of what the machine can
+deliver. SPEC §10 target: 200 sessions, p99 gap ≤ 100 ms, none dropped.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import websockets
+
+ROOT = Path(__file__).resolve().parents[2]
+PY = sys.executable
+
+BARE_APP = textwrap.dedent('''
+    import asyncio, json, sys
+    from fastapi import FastAPI, WebSocket
+    app = FastAPI()
+    SIZE = int(sys.argv[1])
+
+    @app.websocket("/ws/bare")
+    async def bare(ws: WebSocket):
+        await ws.accept()
+        await ws.send_text(json.dumps({"type": "ready"}))
+        await ws.receive_text()                       # reset
+        await ws.send_text(json.dumps({"type": "frame", "step": 0}))
+        msg = json.loads(await ws.receive_text())     # run
+        fps = msg.get("fps", 30)
+        loop = asyncio.get_running_loop()
+        nxt = loop.time(); step = 0
+        pad = "x" * SIZE
+        while True:
+            step += 1
+            await ws.send_text(json.dumps({"type": "frame", "step": step, "state": {"pad": pad}}))
+            nxt += 1 / fps
+            d = nxt - loop.time()
+            if d > 0:
+                await asyncio.sleep(d)
+            else:
+                nxt = loop.time(); await asyncio.sleep(0)
+
+    if __name__ == "__main__":
+        import uvicorn
+        uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
+''')
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 60.0) -> None:
+    end = time.time() + timeout
+    while time.time() < end:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise RuntimeError(f"server on port {port} did not start")
+
+
+async def one_session(url: str, seconds: float, fps: float, stats: dict) -> None:
+    try:
+        async with websockets.connect(url, max_size=2**22, open_timeout=60) as ws:
+            while json.loads(await ws.recv())["type"] != "ready":
+                pass
+            await ws.send(json.dumps({"type": "reset", "seed": 1, "params": stats["params"]}))
+            while json.loads(await ws.recv())["type"] != "frame":
+                pass
+            await ws.send(json.dumps({"type": "run", "fps": fps}))
+            t_run = time.perf_counter()
+            last = None
+            end = t_run + seconds
+            while True:
+                raw = await ws.recv()
+                now = time.perf_counter()
+                msg = json.loads(raw)
+                if msg["type"] == "done":  # episode ended: start another, as a student would
+                    await ws.send(json.dumps({"type": "reset"}))
+                    await ws.send(json.dumps({"type": "run", "fps": fps}))
+                    last = None
+                    continue
+                if msg["type"] != "frame":
+                    continue
+                if last is None:
+                    if "first" not in stats["_seen"]:
+                        stats["first"].append(now - t_run)
+                        stats["_seen"].add("first")
+                else:
+                    stats["gaps"].append(now - last)
+                last = now
+                stats["frames"] += 1
+                stats["bytes"] = max(stats["bytes"], len(raw))
+                if now >= end:
+                    break
+    except Exception as e:  # noqa: BLE001 — a dropped session is a result, not a crash
+        stats["dropped"] += 1
+        stats["errors"].append(repr(e)[:120])
+
+
+async def measure(url: str, n: int, seconds: float, fps: float, params: dict) -> dict:
+    per = [{"gaps": [], "first": [], "_seen": set(), "frames": 0, "bytes": 0, "dropped": 0,
+            "errors": [], "params": params} for _ in range(n)]
+    t0 = time.perf_counter()
+    await asyncio.gather(*(one_session(url, seconds, fps, s) for s in per))
+    wall = time.perf_counter() - t0
+    gaps = sorted(g for s in per for g in s["gaps"])
+    firsts = sorted(f for s in per for f in s["first"])
+
+    def q(xs, p):
+        return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
+
+    return {"frames_per_s": sum(s["frames"] for s in per) / seconds, "wall_s": wall,
+            "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
+            "first_frame_p50_ms": q(firsts, 0.5), "first_frame_p99_ms": q(firsts, 0.99),
+            "dropped": sum(s["dropped"] for s in per), "frame_bytes": max(s["bytes"] for s in per),
+            "errors": [e for s in per for e in s["errors"]][:3]}
+
+
+def start(cmd: list[str], port: int, env: dict | None = None) -> subprocess.Popen:
+    proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, **(env or {})},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    wait_port(port)
+    return proc
+
+
+def report(name: str, r: dict, n: int, fps: float) -> None:
+    print(f"{name:>6}: {r['frames_per_s']:8.0f} frames/s delivered (ideal {n * fps:.0f}) | "
+          f"gap p50 {r['gap_p50_ms']:6.1f} ms  p99 {r['gap_p99_ms']:6.1f} ms  max "
+          f"{r['gap_max_ms']:6.1f} ms | first frame p50 {r['first_frame_p50_ms']:.1f} ms "
+          f"p99 {r['first_frame_p99_ms']:.1f} ms | dropped {r['dropped']} | "
+          f"{r['frame_bytes']} B/frame", flush=True)
+    for e in r["errors"]:
+        print("        error:", e)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sessions", type=int, default=200)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--sim", default="road")
+    ap.add_argument("--params", default="{}", help='JSON params for reset, e.g. {"epsilon": 0.06}')
+    args = ap.parse_args()
+    params = json.loads(args.params)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        port = free_port()
+        models = os.environ.get("LECTURE_TEST_MODELS", str(ROOT / ".cache" / "test-models"))
+        # warm the model cache first so the benchmark measures serving, not training
+        subprocess.run([PY, "-c", f"import sims; from sims.cache import ModelCache; "
+                        f"ModelCache({models!r}).load_or_train(sims.load({args.sim!r}))"],
+                       cwd=ROOT, check=True)
+        app_code = ("import sys, uvicorn; from pathlib import Path; from server.app import create_app; "
+                    "from server.settings import Settings; "
+                    f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
+                    "train_on_startup=False, start_grader=False)); "
+                    f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
+                    "ws_max_size=1048576)")
+        server = start([PY, "-c", app_code], port)
+        try:
+            sim = asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}",
+                                      args.sessions, args.seconds, args.fps, params))
+        finally:
+            server.terminate()
+            server.wait()
+
+        bare_port = free_port()
+        size = max(0, sim["frame_bytes"] - 60)
+        bare_file = Path(tmp) / "bare_app.py"
+        bare_file.write_text(BARE_APP)
+        bare = start([PY, str(bare_file), str(size), str(bare_port)], bare_port)
+        try:
+            base = asyncio.run(measure(f"ws://127.0.0.1:{bare_port}/ws/bare",
+                                       args.sessions, args.seconds, args.fps, {}))
+        finally:
+            bare.terminate()
+            bare.wait()
+
+    print(f"\n{args.sessions} sessions × {args.fps:g} fps for {args.seconds:g} s, sim {args.sim!r}")
+    report("sim", sim, args.sessions, args.fps)
+    report("bare", base, args.sessions, args.fps)
+    ok = sim["gap_p99_ms"] <= 100 and sim["dropped"] == 0
+    print(f"target (p99 gap ≤ 100 ms, none dropped): {'met' if ok else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
