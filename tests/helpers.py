@@ -58,3 +58,23 @@ class CounterSim(Sim):
             if progress:
                 progress("evaluate", i + 1, episodes)
         return {"mean_final": float(np.mean(finals)), "episodes": episodes}
+
+
+class SlowTrainingSim(CounterSim):
+    """A counter whose training waits for ``release`` — to watch start-up not blocking."""
+
+    id = "slow"
+    import threading as _threading
+    release = _threading.Event()
+
+    @classmethod
+    def config(cls):
+        return ("slow", id(cls.release))  # a fresh cache key per test process
+
+    @classmethod
+    def train(cls, progress=None):
+        for i in range(3):
+            if progress:
+                progress("fitting", i, 3)
+            cls.release.wait(timeout=0.2 if i < 2 else 30)
+        return {"trained": 1}

@@ -223,3 +223,27 @@ def test_disconnect_mid_run_cleans_up(ws_client):
             break
         time.sleep(0.02)
     assert app.state.live_sessions == {}
+
+
+def test_training_never_blocks_the_server(app_factory, tmp_path):
+    from helpers import SlowTrainingSim
+    app = app_factory(models_dir=tmp_path / "models")
+    app.state.runtime.sims["slow"] = SlowTrainingSim
+    SlowTrainingSim.release.clear()
+    with TestClient(app) as c:
+        with c.websocket_connect("/ws/sims/slow") as ws:
+            first = recv(ws)
+            assert first["type"] == "progress" and first["task"].startswith("training")
+            # while it trains, the HTTP side answers and the socket refuses work politely
+            assert c.get("/healthz").json()["models"]["slow"] in ("training", "queued")
+            ws.send_json({"type": "reset"})
+            msgs = [recv(ws)]
+            while msgs[-1]["type"] == "progress":
+                msgs.append(recv(ws))
+            assert msgs[-1]["type"] == "error" and msgs[-1]["code"] == "busy"
+            SlowTrainingSim.release.set()
+            msg = recv(ws)
+            while msg["type"] == "progress":
+                msg = recv(ws)
+            assert msg["type"] == "ready"
+        assert c.get("/healthz").json()["models"]["slow"] == "ready"
