@@ -1,0 +1,179 @@
+"""The child's half: confine itself (see layers.py), then load the submission and serve calls.
+
+Everything here runs in the forked child, first as our code and then, once the submission is
+exec'd, side by side with hostile code that can rewrite any of it. So nothing it reports is
+believed by the parent except the returned values, which the parent re-validates anyway.
+"""
+
+from __future__ import annotations
+
+import builtins
+import io
+import linecache
+import os
+import sys
+import time
+import traceback
+
+from . import layers, protocol
+
+FILENAME = "<submission>"
+
+
+class OutputTooLarge(BaseException):
+    """Raised inside the child when the submission prints more than the cap."""
+
+
+class _CappedStdout(io.TextIOBase):
+    """In-memory stdout: nothing the student prints ever reaches a real fd."""
+
+    def __init__(self, cap: int):
+        self.cap = cap
+        self.total = 0
+        self.parts: list[str] = []
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, s) -> int:
+        if not isinstance(s, str):
+            raise TypeError(f"write() argument must be str, not {type(s).__name__}")
+        self.total += len(s)
+        if self.total > self.cap:
+            raise OutputTooLarge()
+        self.parts.append(s)
+        return len(s)
+
+    def take(self, limit: int) -> str:
+        text = "".join(self.parts)
+        self.parts = []
+        return text[:limit]
+
+
+class _OnlyPreloaded:
+    """Meta-path finder: the child has no files, so any module not already loaded is refused."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        raise ModuleNotFoundError(f"module {name!r} is not available in the grader", name=name)
+
+
+def _student_traceback(exc: BaseException, limit_chars: int) -> str:
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == FILENAME][-5:]
+    lines = []
+    if frames:
+        lines.append("Traceback (your code, most recent call last):")
+        for f in frames:
+            lines.append(f"  line {f.lineno}, in {f.name}")
+            if f.line:
+                lines.append(f"    {f.line.strip()[:200]}")
+    try:
+        text = str(exc)
+    except BaseException:
+        text = "<unprintable>"
+    lines.append(f"{type(exc).__name__}: {text[:limit_chars]}" if text else type(exc).__name__)
+    return "\n".join(lines)[:limit_chars]
+
+
+def run(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> None:
+    """Entry point in the freshly forked child. Never returns."""
+    try:
+        applied, errors = layers.apply(req_fd, resp_fd, limits, empty_root)
+        _serve(applied, errors, limits)
+    except BaseException:
+        pass
+    os._exit(0)
+
+
+def _send(msg: dict, cap: int | None = None) -> None:
+    protocol.write_frame(layers.RESP_FD, protocol.dumps(msg, cap))
+
+
+def _recv() -> dict | None:
+    try:
+        return protocol.loads(protocol.read_frame(layers.REQ_FD, 1 << 30))
+    except protocol.Closed:
+        return None
+
+
+def _serve(applied: dict, errors: dict, limits: dict) -> None:
+    out_cap = int(limits["output_bytes"])
+    reply_stdout = int(limits["stdout_reply_bytes"])
+    msg_chars = int(limits["message_chars"])
+    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid()})
+
+    stdout = _CappedStdout(out_cap)
+    sys.stdout = sys.stderr = stdout
+    sys.stdin = io.StringIO("")
+    sys.meta_path.insert(0, _OnlyPreloaded)
+    sys.path_hooks.clear()
+    sys.path_importer_cache.clear()
+
+    def fail(kind: str, exc: BaseException | None = None, message: str | None = None) -> dict:
+        text = message if message is not None else _student_traceback(exc, msg_chars)
+        return {"ok": False, "kind": kind, "message": text[:msg_chars], "stdout": stdout.take(reply_stdout),
+                "cpu": time.process_time()}
+
+    def guarded(fn):
+        try:
+            return fn()
+        except OutputTooLarge:
+            return fail("output_too_large", message=f"Your code printed more than {out_cap} bytes.")
+        except MemoryError as e:
+            return fail("memory", e, "Your code ran out of memory (MemoryError).")
+        except BaseException as e:
+            return fail("exception", e)
+
+    namespace: dict = {"__name__": "submission", "__builtins__": builtins}
+    functions: list[str] = []
+
+    msg = _recv()
+    if msg is None or msg.get("op") != "load":
+        return
+    code = msg["code"]
+
+    def load():
+        try:
+            compiled = compile(code, FILENAME, "exec", dont_inherit=True)
+        except (SyntaxError, ValueError) as e:
+            line = getattr(e, "lineno", None)
+            where = f" (line {line})" if line else ""
+            return fail("syntax", message=f"{type(e).__name__}: {getattr(e, 'msg', e)}{where}")
+        linecache.cache[FILENAME] = (len(code), None, code.splitlines(True), FILENAME)
+        exec(compiled, namespace)
+        functions.extend(k for k, v in namespace.items() if callable(v) and isinstance(k, str))
+        return {"ok": True, "functions": functions[:1000], "stdout": stdout.take(reply_stdout),
+                "cpu": time.process_time()}
+
+    _send(guarded(load), None)
+
+    while True:
+        msg = _recv()
+        if msg is None:
+            return
+        name = msg.get("name")
+        fn = namespace.get(name) if isinstance(name, str) else None
+        if not callable(fn):
+            _send(fail("missing_function", message=f"Your code does not define a function named {name!r}."))
+            continue
+        args = protocol.from_tree(msg.get("args", []))
+        kwargs = protocol.from_tree(msg.get("kwargs", {}))
+
+        def call():
+            value = fn(*args, **kwargs)
+            try:
+                tree = protocol.to_tree(value)
+            except (protocol.ProtocolError, RecursionError) as e:
+                return fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}")
+            return {"ok": True, "value": tree, "stdout": stdout.take(reply_stdout), "cpu": time.process_time()}
+
+        reply = guarded(call)
+        try:
+            data = protocol.dumps(reply)
+        except protocol.ProtocolError as e:
+            data = protocol.dumps(fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}"))
+        if len(data) > out_cap + 4 * reply_stdout + 4096:
+            data = protocol.dumps(fail("output_too_large",
+                                       message=f"The value returned by {name}() is {len(data)} bytes; "
+                                               f"the limit is {out_cap}."))
+        protocol.write_frame(layers.RESP_FD, data)

@@ -1,0 +1,238 @@
+"""The child's confinement, applied in order right after the zygote forks it.
+
+Each step records whether it held; the trusted parent decides whether that is enough (and
+checks the important ones again from outside, through /proc). Order matters:
+
+1. fds: keep only the request pipe (fd 3) and the result pipe (fd 4); 0-2 become /dev/null.
+2. ``setsid`` (no controlling terminal: TIOCSTI needs one).
+3. as root: new net/mount/ipc namespaces (owned by the initial user namespace), mounts private.
+4. drop to the sandbox uid/gid (all capabilities go with uid 0).
+5. a new user namespace (as the unprivileged uid; when not root this is what lets step 3 happen).
+6. ``chroot`` into an empty, root-owned directory: every module the child may use was imported
+   by the zygote before the fork, so the child needs no file at all (this also side-steps
+   the Python under /root/.pyenv that nobody cannot read).
+7. drop every capability held in the new user namespace.
+8. rlimits (CPU soft = hard, AS relative to the current VmSize, FSIZE 0, NPROC 0, NOFILE small,
+   CORE 0), parent-death signal, not dumpable, no_new_privs.
+9. Landlock: every file-system right handled and none granted (read-only would still be too
+   much: nothing is needed), TCP bind/connect denied, abstract sockets and signals scoped.
+10. seccomp allow-list (the last step: it forbids the calls used above).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import os
+import platform
+import resource
+import signal
+import time
+
+from . import seccomp
+
+REQ_FD, RESP_FD = 3, 4
+
+CLONE_NEWNS = 0x00020000
+CLONE_NEWIPC = 0x08000000
+CLONE_NEWUSER = 0x10000000
+CLONE_NEWNET = 0x40000000
+MS_RDONLY, MS_NOSUID, MS_NODEV, MS_NOEXEC = 1, 2, 4, 8
+MS_REC, MS_PRIVATE = 0x4000, 0x40000
+MNT_DETACH = 2
+SYS_PIVOT_ROOT = {"x86_64": 155, "aarch64": 41}
+PR_SET_PDEATHSIG, PR_SET_DUMPABLE = 1, 4
+
+SYS_LANDLOCK_CREATE_RULESET, SYS_LANDLOCK_RESTRICT_SELF = 444, 446  # same on every arch
+LANDLOCK_CREATE_RULESET_VERSION = 1
+
+_libc = ctypes.CDLL(None, use_errno=True)
+_libc.syscall.restype = ctypes.c_long
+_libc.mount.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulong, ctypes.c_void_p]
+_libc.umount2.argtypes = [ctypes.c_char_p, ctypes.c_int]
+_libc.prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+
+
+def _check(ret: int, what: str) -> None:
+    if ret < 0:
+        e = ctypes.get_errno()
+        raise OSError(e, f"{what}: {os.strerror(e)}")
+
+
+def landlock_abi() -> int:
+    """Landlock ABI version offered by this kernel (0 when absent or disabled)."""
+    v = _libc.syscall(SYS_LANDLOCK_CREATE_RULESET, None, ctypes.c_size_t(0), LANDLOCK_CREATE_RULESET_VERSION)
+    return max(int(v), 0)
+
+
+def _apply_landlock() -> int:
+    abi = landlock_abi()
+    if abi < 1:
+        raise OSError(95, "Landlock is not available")
+    fs = (1 << 13) - 1  # EXECUTE .. MAKE_SYM
+    if abi >= 2:
+        fs |= 1 << 13  # REFER
+    if abi >= 3:
+        fs |= 1 << 14  # TRUNCATE
+    if abi >= 5:
+        fs |= 1 << 15  # IOCTL_DEV
+    net = 0b11 if abi >= 4 else 0  # BIND_TCP | CONNECT_TCP
+    scoped = 0b11 if abi >= 6 else 0  # ABSTRACT_UNIX_SOCKET | SIGNAL
+    attr = (ctypes.c_uint64 * 3)(fs, net, scoped)
+    size = 24 if abi >= 6 else (16 if abi >= 4 else 8)
+    fd = _libc.syscall(SYS_LANDLOCK_CREATE_RULESET, ctypes.byref(attr), ctypes.c_size_t(size), 0)
+    _check(fd, "landlock_create_ruleset")
+    try:
+        _check(_libc.syscall(SYS_LANDLOCK_RESTRICT_SELF, ctypes.c_int(fd), 0), "landlock_restrict_self")
+    finally:
+        os.close(fd)
+    return abi
+
+
+class _CapHeader(ctypes.Structure):
+    _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
+
+
+def _drop_capabilities() -> None:
+    data = (ctypes.c_uint32 * 6)()  # two __user_cap_data_struct, all zero
+    _check(_libc.capset(ctypes.byref(_CapHeader(0x20080522, 0)), data), "capset")
+
+
+_TEMPLATE: list[bytes] = []
+
+
+def _seccomp_template() -> bytes:
+    if not _TEMPLATE:
+        _TEMPLATE.append(seccomp.template(RESP_FD))
+    return _TEMPLATE[0]
+
+
+def prepare() -> None:
+    """Called in the zygote before any fork: everything that can be computed once."""
+    try:
+        _seccomp_template()
+    except OSError:
+        pass  # no table for this architecture: the child reports seccomp missing
+
+
+def _vm_size() -> int:
+    with open("/proc/self/statm", "rb") as f:
+        return int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _setup_fds(req_fd: int, resp_fd: int) -> None:
+    r = fcntl.fcntl(req_fd, fcntl.F_DUPFD_CLOEXEC, 5)  # above 0-4 so renumbering cannot collide
+    w = fcntl.fcntl(resp_fd, fcntl.F_DUPFD_CLOEXEC, 5)
+    lo, hi = min(r, w), max(r, w)
+    os.closerange(0, lo)
+    os.closerange(lo + 1, hi)
+    os.closerange(hi + 1, 1 << 20)
+    null = os.open("/dev/null", os.O_RDONLY)  # lowest free: 0
+    for fd in (0, 1, 2):
+        if fd != null:
+            os.dup2(null, fd, inheritable=False)
+    os.dup2(r, REQ_FD, inheritable=False)
+    os.dup2(w, RESP_FD, inheritable=False)
+    os.closerange(RESP_FD + 1, 1 << 20)
+
+
+def _pivot_to_empty_root(empty_root: str) -> None:
+    """In the new mount namespace, make an empty read-only tmpfs the root and detach the rest."""
+    _check(_libc.mount(b"none", b"/", None, MS_REC | MS_PRIVATE, None), "mount(private)")
+    _check(_libc.mount(b"tmpfs", empty_root.encode(), b"tmpfs",
+                       MS_RDONLY | MS_NOSUID | MS_NODEV | MS_NOEXEC, b"size=4k,nr_inodes=2,mode=555"),
+           "mount(tmpfs)")
+    os.chdir(empty_root)
+    nr = SYS_PIVOT_ROOT.get(platform.machine())
+    if nr is None:
+        raise OSError(38, "pivot_root number unknown here")
+    _check(_libc.syscall(nr, b".", b"."), "pivot_root")
+    _check(_libc.umount2(b".", MNT_DETACH), "umount2(old root)")
+    os.chdir("/")
+
+
+def _chroot_to_empty(empty_root: str) -> None:
+    os.chroot(empty_root)
+    os.chdir("/")
+
+
+def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dict, dict]:
+    """Confine the calling (freshly forked, single-threaded) process. Returns (layers, errors)."""
+    layers: dict[str, bool] = {}
+    errors: dict[str, str] = {}
+
+    timings: dict[str, float] = {}
+
+    def step(name, fn):
+        t0 = time.perf_counter()
+        try:
+            fn()
+            layers[name] = True
+        except Exception as e:  # recorded; the parent decides whether to go on
+            layers[name] = False
+            errors[name] = f"{type(e).__name__}: {e}"
+        timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+
+    signal.set_wakeup_fd(-1)
+    for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+    step("fds", lambda: _setup_fds(req_fd, resp_fd))
+    step("setsid", os.setsid)
+    vm_size = _vm_size()
+    root = os.geteuid() == 0
+
+    ns_flags = {"netns": CLONE_NEWNET, "mntns": CLONE_NEWNS, "ipcns": CLONE_NEWIPC}
+    if not root:  # a user namespace is the ticket to the other namespaces
+        step("userns", lambda: _check(_libc.unshare(CLONE_NEWUSER), "unshare(CLONE_NEWUSER)"))
+    for name, flag in ns_flags.items():
+        if root or layers["userns"]:
+            step(name, lambda flag=flag: _check(_libc.unshare(flag), "unshare"))
+        else:
+            layers[name] = False
+    # An empty root: pivot_root in the new mount namespace (which still allows a user
+    # namespace afterwards), else a plain chroot (which forbids one).
+    if layers["mntns"]:
+        step("fsroot", lambda: _pivot_to_empty_root(empty_root))
+    if not layers.get("fsroot"):
+        if "fsroot" in errors:
+            errors["fsroot_pivot"] = errors.pop("fsroot")
+        step("fsroot", lambda: _chroot_to_empty(empty_root))
+    if root:
+        def drop_uid():
+            os.setgroups([])
+            os.setresgid(limits["sandbox_gid"], limits["sandbox_gid"], limits["sandbox_gid"])
+            os.setresuid(limits["sandbox_uid"], limits["sandbox_uid"], limits["sandbox_uid"])
+            if 0 in os.getresuid():
+                raise OSError(1, "still uid 0")
+
+        step("uid", drop_uid)
+        if not layers["uid"]:
+            os._exit(77)  # never run student code as root, whatever the mode
+        step("userns", lambda: _check(_libc.unshare(CLONE_NEWUSER), "unshare(CLONE_NEWUSER)"))
+    else:
+        layers["uid"] = True
+    step("caps", _drop_capabilities)
+
+    def set_rlimits():
+        cpu = int(limits["cpu_seconds"])
+        resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu))
+        space = vm_size + int(limits["memory_bytes"])
+        resource.setrlimit(resource.RLIMIT_AS, (space, space))
+        resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
+        resource.setrlimit(resource.RLIMIT_NPROC, (0, 0))
+        resource.setrlimit(resource.RLIMIT_NOFILE, (limits["open_files"], limits["open_files"]))
+        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+        resource.setrlimit(resource.RLIMIT_MEMLOCK, (0, 0))
+        resource.setrlimit(resource.RLIMIT_MSGQUEUE, (0, 0))
+
+    step("rlimits", set_rlimits)
+    step("pdeathsig", lambda: _check(_libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0), "prctl"))
+    if os.getppid() == 1:  # the zygote died before we set it
+        os._exit(75)
+    step("dumpable", lambda: _check(_libc.prctl(PR_SET_DUMPABLE, 0, 0, 0, 0), "prctl"))
+    step("no_new_privs", lambda: _check(_libc.prctl(seccomp.PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), "prctl"))
+    step("landlock", _apply_landlock)
+    step("seccomp", lambda: seccomp.install(_seccomp_template(), os.getpid()))
+    errors["_timings_ms"] = " ".join(f"{k}={v * 1e3:.2f}" for k, v in timings.items())
+    return layers, errors

@@ -1,0 +1,479 @@
+"""The trusted parent: starts the zygote, runs the self-test, hands out one child per submission.
+
+Only this side decides anything. It enforces the wall clock (poll deadlines, then SIGKILL
+through a pidfd), the output cap (from the frame header, before reading the body), and it
+re-checks the key layers of every child from outside through /proc before sending it code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from . import protocol
+from .limits import Limits
+
+log = logging.getLogger("server.grader")
+
+KINDS = ("syntax", "exception", "missing_function", "timeout", "memory", "output_too_large",
+         "crashed", "bad_output")
+
+# What a child reports about itself (the self-test adds facts about the zygote).
+CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "fsroot", "uid", "userns", "caps", "rlimits",
+                "pdeathsig", "dumpable", "no_new_privs", "landlock", "seccomp")
+
+# Without these the grader refuses to run student code (unless dev_mode).
+REQUIRED_LAYERS = ("fds", "setsid", "uid", "fsroot", "rlimits", "no_new_privs", "landlock", "seccomp",
+                   "zygote_single_thread")
+
+
+class SandboxUnavailable(RuntimeError):
+    """The sandbox cannot run code right now (layers missing, zygote down, ...)."""
+
+
+class StudentCodeError(Exception):
+    """The submission failed in a way the student should be told about."""
+
+    def __init__(self, kind: str, message: str):
+        assert kind in KINDS, kind
+        super().__init__(f"{kind}: {message}")
+        self.kind = kind
+        self.message = message
+
+
+class Elapsed(NamedTuple):
+    cpu: float
+    wall: float
+
+
+class _Exit:
+    """Filled in by the reader thread when the zygote reports the child's wait status."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.status: int | None = None
+        self.cpu: float | None = None
+
+
+class _Forked(NamedTuple):
+    pid: int
+    pidfd: int
+    req_w: int
+    resp_r: int
+    exit: _Exit
+
+
+class _Zygote:
+    """The parent's end of the control socket, with one reader thread."""
+
+    def __init__(self, limits: Limits):
+        self.limits = limits
+        parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        server_dir = str(Path(__file__).resolve().parent.parent)
+        env = {"PATH": "/usr/bin:/bin", "LANG": "C.UTF-8", "OPENBLAS_NUM_THREADS": "1",
+               "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1"}
+        from .zygote import BOOT
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-I", "-c", BOOT, server_dir, str(child_sock.fileno()),
+             json.dumps(dataclasses.asdict(limits))],
+            pass_fds=[child_sock.fileno()], env=env, cwd="/", stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, start_new_session=True,
+        )
+        child_sock.close()
+        self.sock = parent_sock
+        self.lock = threading.Lock()
+        self.ids = itertools.count(1)
+        self.pending: dict[int, list] = {}
+        self.exits: dict[int, _Exit] = {}
+        self.closed = False
+        self.death_reason: str | None = None
+        self.sock.settimeout(60)
+        data = self.sock.recv(65536)
+        if not data:
+            raise SandboxUnavailable(f"the zygote exited during start-up (code {self.proc.wait()})")
+        self.info = json.loads(data)
+        self.sock.settimeout(None)
+        self.reader = threading.Thread(target=self._read_loop, name="grader-zygote", daemon=True)
+        self.reader.start()
+
+    def _read_loop(self) -> None:
+        try:
+            while True:
+                data, fds, _flags, _addr = socket.recv_fds(self.sock, 65536, 4)
+                if not data:
+                    break
+                msg = json.loads(data)
+                op = msg.get("op")
+                if op == "exited":
+                    with self.lock:
+                        slot = self.exits.pop(msg["pid"], None)
+                    if slot is not None:
+                        slot.status, slot.cpu = msg["status"], msg["cpu"]
+                        slot.event.set()
+                    continue
+                with self.lock:
+                    waiter = self.pending.pop(msg.get("id"), None)
+                    if op == "forked" and len(fds) == 3:
+                        slot = _Exit()
+                        self.exits[msg["pid"]] = slot
+                        result: Any = _Forked(msg["pid"], fds[0], fds[1], fds[2], slot)
+                    else:
+                        for fd in fds:
+                            os.close(fd)
+                        result = SandboxUnavailable(f"fork failed: {msg.get('error', msg)}")
+                if waiter is None:
+                    if isinstance(result, _Forked):
+                        _kill_and_close(result)
+                    continue
+                waiter[1] = result
+                waiter[0].set()
+        except OSError as e:
+            self.death_reason = f"zygote channel error: {e}"
+        finally:
+            with self.lock:
+                self.closed = True
+                self.death_reason = self.death_reason or "the zygote exited"
+                for waiter in self.pending.values():
+                    waiter[1] = SandboxUnavailable(self.death_reason)
+                    waiter[0].set()
+                self.pending.clear()
+                for slot in self.exits.values():
+                    slot.event.set()
+
+    def fork(self, timeout: float = 10.0) -> _Forked:
+        event = threading.Event()
+        waiter: list = [event, None]
+        with self.lock:
+            if self.closed:
+                raise SandboxUnavailable(self.death_reason or "the zygote is not running")
+            req_id = next(self.ids)
+            self.pending[req_id] = waiter
+            self.sock.send(json.dumps({"op": "fork", "id": req_id}).encode())
+        if not event.wait(timeout):
+            with self.lock:
+                self.pending.pop(req_id, None)
+            raise SandboxUnavailable("the zygote did not answer a fork request")
+        if isinstance(waiter[1], Exception):
+            raise waiter[1]
+        return waiter[1]
+
+    def alive(self) -> bool:
+        return not self.closed and self.proc.poll() is None
+
+    def stop(self) -> None:
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.sock.close()
+        try:
+            self.proc.wait(2)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def _kill_and_close(forked: _Forked) -> None:
+    try:
+        signal.pidfd_send_signal(forked.pidfd, signal.SIGKILL)
+    except OSError:
+        pass
+    for fd in (forked.pidfd, forked.req_w, forked.resp_r):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+def _proc_status(pid: int) -> dict[str, str]:
+    out = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            out[key] = value.strip()
+    return out
+
+
+class Session:
+    """One child serving one submission. Use through ``with grader.session(code) as child``."""
+
+    def __init__(self, grader: "Grader", code: str):
+        self._grader = grader
+        self._limits = grader.limits
+        self._dead: StudentCodeError | None = None
+        self._forked: _Forked | None = None
+        self._killed_for_wall = False
+        self._cpu = 0.0
+        self.stdout = ""
+        self.functions: list[str] = []
+        self.layers: dict[str, bool] = {}
+        self.layer_errors: dict[str, str] = {}
+        self._vet = True
+        if not isinstance(code, str):
+            raise TypeError("code must be a str")
+        size = len(code.encode("utf-8", "surrogatepass"))
+        if size > self._limits.code_bytes:
+            raise StudentCodeError("syntax", f"Your code is {size} bytes; the limit is {self._limits.code_bytes}.")
+        self._code = code
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def __enter__(self) -> "Session":
+        self._start = time.monotonic()
+        self._deadline = self._start + self._limits.wall_seconds
+        self._forked = self._grader._zygote_fork()
+        try:
+            hello = self._read()
+            if not isinstance(hello, dict) or hello.get("op") != "hello":
+                raise SandboxUnavailable("the child did not start properly")
+            self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
+            self.layer_errors = dict(hello.get("errors", {}))
+            if self._vet:
+                self._grader._vet_child(self._forked.pid, self.layers, self.layer_errors)
+            self._send({"op": "load", "code": self._code})
+            reply = self._reply("loading your code")
+            self.functions = [f for f in reply.get("functions", []) if isinstance(f, str)]
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._forked is not None:
+            self._cpu = max(self._cpu, self._read_cpu())
+            _kill_and_close(self._forked)
+            self._wall_end = time.monotonic()
+            self._forked = None
+            if self._dead is None:
+                self._dead = StudentCodeError("crashed", "This grading session is closed.")
+
+    @property
+    def pid(self) -> int | None:
+        return self._forked.pid if self._forked else None
+
+    @property
+    def elapsed(self) -> Elapsed:
+        end = getattr(self, "_wall_end", None) or time.monotonic()
+        if self._forked is not None:
+            self._cpu = max(self._cpu, self._read_cpu())
+        return Elapsed(round(self._cpu, 4), round(end - getattr(self, "_start", end), 4))
+
+    def _read_cpu(self) -> float:
+        try:
+            with open(f"/proc/{self._forked.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError, AttributeError):
+            return self._cpu
+
+    # ---------------------------------------------------------------- calls
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        """Call the student's function ``name``; returns the decoded value or raises StudentCodeError."""
+        if self._dead is not None:
+            raise self._dead
+        if name not in self.functions:
+            raise StudentCodeError("missing_function", f"Your code does not define a function named {name!r}.")
+        self._send({"op": "call", "name": name, "args": protocol.to_tree(list(args)),
+                    "kwargs": protocol.to_tree(kwargs)})
+        reply = self._reply(f"{name}()")
+        try:
+            return protocol.from_tree(reply.get("value"))
+        except protocol.ProtocolError as e:
+            raise StudentCodeError("bad_output", f"The value returned by {name}() cannot be graded: {e}") from None
+
+    def _send(self, msg: dict) -> None:
+        try:
+            protocol.write_frame(self._forked.req_w, protocol.dumps(msg))
+        except (BrokenPipeError, OSError):
+            self._die(self._classify_exit())
+
+    def _reply(self, what: str) -> dict:
+        reply = self._read()
+        if not isinstance(reply, dict):
+            self._die(StudentCodeError("bad_output", "The grader received a malformed reply."))
+        cpu = reply.get("cpu")
+        if isinstance(cpu, (int, float)) and 0 <= cpu <= self._limits.cpu_seconds + 1:
+            self._cpu = max(self._cpu, float(cpu))
+        stdout = reply.get("stdout")
+        if isinstance(stdout, str):
+            self.stdout = (self.stdout + stdout)[-self._limits.stdout_reply_bytes:]
+        if reply.get("ok") is True:
+            return reply
+        kind = reply.get("kind")
+        message = reply.get("message")
+        if kind not in KINDS or kind in ("timeout", "crashed"):
+            kind = "bad_output"
+        if not isinstance(message, str):
+            message = f"Your code failed while {what}."
+        error = StudentCodeError(kind, message[: self._limits.message_chars])
+        if kind in ("syntax", "output_too_large", "memory") or what == "loading your code":
+            self._die(error)
+        raise error
+
+    def _read(self) -> Any:
+        try:
+            data = protocol.read_frame(self._forked.resp_r, self._limits.frame_bytes, self._deadline)
+        except protocol.Timeout:
+            self._killed_for_wall = True
+            self._die(StudentCodeError(
+                "timeout", f"Your code ran for more than {self._limits.wall_seconds:g} s (wall clock)."))
+        except protocol.FrameTooLarge as e:
+            self._die(StudentCodeError(
+                "output_too_large", f"Your code produced {e.size} bytes of output; the limit is "
+                                    f"{self._limits.output_bytes}."))
+        except (protocol.Closed, OSError):
+            self._die(self._classify_exit())
+        try:
+            return protocol.loads(data)
+        except protocol.ProtocolError as e:
+            self._die(StudentCodeError("bad_output", f"The grader received a malformed reply ({e})."))
+
+    def _die(self, error: StudentCodeError) -> None:
+        self._dead = error
+        if self._forked is not None:
+            self._cpu = max(self._cpu, self._read_cpu())
+            _kill_and_close(self._forked)
+            self._wall_end = time.monotonic()
+            slot = self._forked.exit
+            self._forked = None
+            if slot.cpu is not None:
+                self._cpu = max(self._cpu, slot.cpu)
+        raise error
+
+    def _classify_exit(self) -> StudentCodeError:
+        slot = self._forked.exit
+        slot.event.wait(1.0)
+        status, cpu = slot.status, slot.cpu or 0.0
+        self._cpu = max(self._cpu, cpu)
+        limit = self._limits.cpu_seconds
+        if status is None:
+            return StudentCodeError("crashed", "Your code stopped the grader process.")
+        if os.WIFSIGNALED(status):
+            sig = os.WTERMSIG(status)
+            if sig in (signal.SIGKILL, signal.SIGXCPU) and cpu >= limit - 0.05:
+                return StudentCodeError("timeout", f"Your code used more than {limit} s of CPU time.")
+            name = signal.Signals(sig).name if sig in signal.Signals._value2member_map_ else str(sig)
+            if sig == signal.SIGSYS:
+                return StudentCodeError("crashed", "Your code made a forbidden system call and was stopped.")
+            return StudentCodeError("crashed", f"Your code's process was killed by {name}.")
+        code = os.WEXITSTATUS(status)
+        return StudentCodeError("crashed", f"Your code ended its process (exit status {code}) before returning.")
+
+
+class Grader:
+    """Owns the zygote. Thread-safe: many sessions may run at once."""
+
+    def __init__(self, limits: Limits | None = None, dev_mode: bool = False):
+        self.limits = limits or Limits()
+        self.dev_mode = dev_mode
+        self._lock = threading.Lock()
+        self._zygote: _Zygote | None = None
+        self._layers: dict[str, bool] = {}
+        self._reason: str | None = "not started"
+        self._available = False
+        self._report: dict = {}
+
+    # ---------------------------------------------------------------- start / stop / status
+
+    def start(self) -> None:
+        """Start the zygote and run the self-test. Never raises; see status()."""
+        from . import selftest
+
+        with self._lock:
+            self._stop_locked()
+            try:
+                self._zygote = _Zygote(self.limits)
+                self._available = True  # provisional, so that the self-test can run sessions
+                self._reason = None
+                report = selftest.run(self)
+                self._report = report
+                self._layers = report["layers"]
+                missing = [name for name in REQUIRED_LAYERS if not self._layers.get(name)]
+                if report.get("failures"):
+                    missing += [f"probe:{p}" for p in report["failures"]]
+                if missing:
+                    self._reason = "sandbox layers missing or not holding: " + ", ".join(missing)
+                    if self.dev_mode:
+                        log.warning("!" * 72)
+                        log.warning("GRADER DEV MODE: grading WITHOUT a complete sandbox (%s). Never do this "
+                                    "on a server students can reach.", self._reason)
+                        log.warning("!" * 72)
+                    else:
+                        self._available = False
+                        log.error("grader unavailable: %s", self._reason)
+                else:
+                    log.info("grader ready: layers %s", ", ".join(k for k, v in self._layers.items() if v))
+            except Exception as e:  # fail closed, never raise to the app
+                self._available = False
+                self._reason = f"grader start-up failed: {type(e).__name__}: {e}"
+                log.exception("grader start-up failed")
+
+    def stop(self) -> None:
+        with self._lock:
+            self._stop_locked()
+            self._available = False
+            self._reason = "stopped"
+
+    def _stop_locked(self) -> None:
+        if self._zygote is not None:
+            self._zygote.stop()
+            self._zygote = None
+
+    @property
+    def available(self) -> bool:
+        return self._available and self._zygote is not None and self._zygote.alive()
+
+    def status(self) -> dict:
+        reason = self._reason
+        if self._available and self._zygote is not None and not self._zygote.alive():
+            reason = self._zygote.death_reason or "the zygote exited"
+        return {"available": self.available, "layers": dict(self._layers), "reason": reason,
+                "dev_mode": self.dev_mode,
+                "landlock_abi": (self._zygote.info.get("landlock_abi") if self._zygote else None)}
+
+    # ---------------------------------------------------------------- sessions
+
+    def session(self, code: str) -> Session:
+        if not self.available:
+            raise SandboxUnavailable(self.status()["reason"] or "the grader is not available")
+        return Session(self, code)
+
+    def _zygote_fork(self) -> _Forked:
+        zygote = self._zygote
+        if zygote is None or not self.available:
+            raise SandboxUnavailable(self.status()["reason"] or "the grader is not available")
+        return zygote.fork()
+
+    def _vet_child(self, pid: int, layers: dict, errors: dict) -> None:
+        """Fail closed per child: the layers that held at self-test must hold now, seen from outside."""
+        expected = self._layers or {name: True for name in REQUIRED_LAYERS}
+        lost = [name for name, ok in expected.items() if ok and name in CHILD_LAYERS and not layers.get(name)]
+        try:
+            st = _proc_status(pid)
+            if expected.get("seccomp") and st.get("Seccomp") != "2":
+                lost.append("seccomp(/proc)")
+            if expected.get("no_new_privs") and st.get("NoNewPrivs") != "1":
+                lost.append("no_new_privs(/proc)")
+            if expected.get("uid") and st.get("Uid", "0").split()[0] == "0":
+                lost.append("uid(/proc)")
+        except OSError:
+            lost.append("proc")
+        if lost and not self.dev_mode:
+            raise SandboxUnavailable("a sandbox layer did not hold for this child: " + ", ".join(
+                f"{n} ({errors.get(n, '')})" if errors.get(n) else n for n in lost))

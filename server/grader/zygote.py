@@ -1,0 +1,193 @@
+"""The zygote: a long-lived, single-threaded process that has numpy imported and forks one
+child per submission.
+
+It is started with a clean environment (no server secrets, BLAS pinned to one thread) by
+``python -I -c`` with only ``server/`` on sys.path, so that the ``server`` package (and the app
+with its tokens and lab files) is never imported here: a child can read all of the zygote's
+memory, so the zygote holds nothing but code. It never sees submissions either; a child
+receives its code from the parent over its own pipe.
+
+Control channel (SOCK_SEQPACKET, one JSON message per packet):
+  parent -> zygote  {"op": "fork", "id": n}
+  zygote -> parent  {"op": "ready", "pid", "vm_size", "threads", "landlock_abi"}
+                    {"op": "forked", "id", "pid"} + fds [pidfd, request write end, result read end]
+                    {"op": "fork_failed", "id", "error"}
+                    {"op": "exited", "pid", "status", "cpu"}   (wait4 status, rusage CPU seconds)
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import select
+import signal
+import socket
+import sys
+import tempfile
+
+# Pinned before numpy is imported: otherwise OpenBLAS starts worker threads, and a forked
+# copy of a multi-threaded process is not safe (and counts against NPROC).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+# Everything a submission may import is imported here, before any fork: the child has no
+# file system at all (empty root, Landlock), so it cannot load anything new.
+PRELOAD = [
+    "numpy", "numpy.linalg", "numpy.random", "numpy.fft", "numpy.polynomial", "numpy.ma",
+    "math", "cmath", "random", "statistics", "collections", "collections.abc", "itertools",
+    "functools", "operator", "heapq", "bisect", "dataclasses", "typing", "fractions",
+    "decimal", "json", "re", "string", "copy", "enum", "abc", "numbers", "array", "time",
+    "traceback", "linecache", "io", "struct", "warnings", "contextlib", "types", "textwrap",
+    "unicodedata", "datetime", "pprint", "weakref", "inspect", "keyword",
+    # imported so that hostile code meets the kernel's refusal, not a missing module
+    "os", "signal", "ctypes", "socket", "subprocess", "threading", "mmap", "resource",
+    "select", "errno", "fcntl", "gc", "atexit", "platform", "shutil", "tempfile", "pathlib",
+    "encodings.latin_1", "encodings.ascii", "encodings.utf_16", "encodings.utf_32",
+    "encodings.idna", "encodings.unicode_escape", "encodings.raw_unicode_escape",
+]
+
+
+def _preload() -> None:
+    import importlib
+
+    for name in PRELOAD:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
+    import numpy as np
+
+    # warm lazily created state (BLAS buffers, random bit generators, ufunc caches)
+    a = np.arange(16.0).reshape(4, 4)
+    (a @ a).sum()
+    np.linalg.norm(a)
+    np.random.default_rng(0).normal(size=3)
+    np.fft.fft(a[0])
+    "x".encode("latin-1"), "x".encode("utf-16"), "%.3f" % 1.5
+    import time as _t
+
+    _t.localtime()
+
+
+def _send(sock: socket.socket, msg: dict, fds: list[int] | None = None) -> None:
+    data = json.dumps(msg).encode()
+    if fds:
+        socket.send_fds(sock, [data], fds)
+    else:
+        sock.send(data)
+
+
+def _vm_size() -> int:
+    with open("/proc/self/statm", "rb") as f:
+        return int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def main(ctrl_fd: int, limits_json: str) -> None:
+    os.chdir("/")
+    limits = json.loads(limits_json)
+    _preload()
+    from . import child, layers
+
+    layers.prepare()
+    gc.collect()
+    gc.freeze()  # keep the collector away from pre-fork objects: fewer copy-on-write faults
+
+    ctrl = socket.socket(fileno=ctrl_fd)
+    empty_root = tempfile.mkdtemp(prefix="grader-root-")
+    os.chmod(empty_root, 0o555)
+
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_r, False)
+    os.set_blocking(wake_w, False)
+    signal.set_wakeup_fd(wake_w)
+    signal.signal(signal.SIGCHLD, lambda *_: None)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server's Ctrl-C is for the server
+
+    _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": _vm_size(),
+                 "threads": len(os.listdir("/proc/self/task")), "landlock_abi": layers.landlock_abi(),
+                 "uid": os.geteuid()})
+    try:
+        while True:
+            try:
+                ready, _, _ = select.select([ctrl, wake_r], [], [])
+            except InterruptedError:
+                continue
+            if wake_r in ready:
+                try:
+                    while os.read(wake_r, 512):
+                        pass
+                except BlockingIOError:
+                    pass
+                _reap(ctrl)
+            if ctrl in ready:
+                data = ctrl.recv(65536)
+                if not data:
+                    return  # the server went away
+                msg = json.loads(data)
+                if msg.get("op") == "fork":
+                    _fork(ctrl, msg["id"], limits, empty_root, (wake_r, wake_w), child)
+    finally:
+        try:
+            os.rmdir(empty_root)
+        except OSError:
+            pass
+
+
+def _reap(ctrl: socket.socket) -> None:
+    while True:
+        try:
+            pid, status, usage = os.wait4(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        _send(ctrl, {"op": "exited", "pid": pid, "status": status,
+                     "cpu": usage.ru_utime + usage.ru_stime})
+
+
+def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
+    try:
+        req_r, req_w = os.pipe()
+        resp_r, resp_w = os.pipe()
+    except OSError as e:
+        _send(ctrl, {"op": "fork_failed", "id": req_id, "error": str(e)})
+        return
+    try:
+        pid = os.fork()
+    except OSError as e:
+        for fd in (req_r, req_w, resp_r, resp_w):
+            os.close(fd)
+        _send(ctrl, {"op": "fork_failed", "id": req_id, "error": str(e)})
+        return
+    if pid == 0:  # the child: never return into the zygote's loop
+        try:
+            ctrl.detach()  # the fd is closed by layers; the object must not close a reused number
+            child_module.run(req_r, resp_w, limits, empty_root)
+        finally:
+            os._exit(70)
+    os.close(req_r)
+    os.close(resp_w)
+    try:
+        pidfd = os.pidfd_open(pid)  # cannot fail with ESRCH: only this loop reaps
+    except OSError as e:
+        os.kill(pid, signal.SIGKILL)
+        os.close(req_w)
+        os.close(resp_r)
+        _send(ctrl, {"op": "fork_failed", "id": req_id, "error": f"pidfd_open: {e}"})
+        return
+    try:
+        _send(ctrl, {"op": "forked", "id": req_id, "pid": pid}, [pidfd, req_w, resp_r])
+    finally:
+        for fd in (pidfd, req_w, resp_r):
+            os.close(fd)
+
+
+BOOT = (
+    "import sys; sys.path.insert(0, sys.argv[1]); "
+    "from grader import zygote; zygote.main(int(sys.argv[2]), sys.argv[3])"
+)
+"""Passed to ``python -I -c``; argv: the server/ directory, the control fd, limits as JSON."""
+
+if __name__ == "__main__":  # pragma: no cover - started through BOOT
+    sys.exit("start the zygote through server.grader.Grader")
