@@ -5,15 +5,12 @@ from __future__ import annotations
 import html
 import os
 import re
-import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # so the suite runs before the project is installed
-    sys.path.insert(0, str(ROOT))
 
 from server import content  # noqa: E402
 
@@ -37,6 +34,7 @@ SEED_NAME = "lecture-6-imitation-learning-part-2.txt"
 SEED_CANDIDATES = [
     Path(os.environ["LECTURE_SEED"]) if os.environ.get("LECTURE_SEED") else None,
     ROOT / "seed" / SEED_NAME,
+    ROOT.parent / "shared" / "seed" / SEED_NAME,  # where CI and the dev machines keep it
     Path("/work/shared/seed") / SEED_NAME,
 ]
 RUN = 12  # no run of this many consecutive words may be shared with the seed
@@ -250,6 +248,8 @@ def _seed_text() -> str:
     for p in SEED_CANDIDATES:
         if p is not None and p.is_file():
             return p.read_text(encoding="utf-8")
+    if os.environ.get("CI"):
+        pytest.fail("the seed lecture is needed for the fresh-words check (set LECTURE_SEED)")
     pytest.skip("seed lecture not available (set LECTURE_SEED)")
 
 
