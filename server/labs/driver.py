@@ -13,13 +13,7 @@ from contextlib import AbstractContextManager
 from datetime import datetime, timezone
 from typing import Any, Protocol
 
-try:
-    from server.grader import StudentCodeError
-except ImportError:  # TEMPORARY: until the grader package lands (same constructor)
-    class StudentCodeError(Exception):
-        def __init__(self, kind: str, message: str = ""):
-            super().__init__(f"{kind}: {message}")
-            self.kind, self.message = kind, message
+from server.grader import StudentCodeError
 from server.labs.harness import Context, Verdict, Wrong
 from server.labs.models import LabResult, TestResult
 from server.labs.registry import Lab
@@ -41,7 +35,7 @@ class Runner(Protocol):
 
 def explain(err: StudentCodeError, function: str | None) -> str:
     """A StudentCodeError as a sentence the student can act on."""
-    fn = f"`{function}`" if function else "your code"
+    fn = f"`{function}`" if function else "Your code"
     detail = (err.message or "").strip()
     if len(detail) > 600:
         detail = detail[:600] + " …"
