@@ -100,7 +100,8 @@ def _serve(applied: dict, errors: dict, limits: dict) -> None:
     out_cap = int(limits["output_bytes"])
     reply_stdout = int(limits["stdout_reply_bytes"])
     msg_chars = int(limits["message_chars"])
-    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid()})
+    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid(),
+           "timings_ms": {k: round(v * 1e3, 3) for k, v in layers.layers_timings.items()}})
 
     stdout = _CappedStdout(out_cap)
     sys.stdout = sys.stderr = stdout

@@ -5,12 +5,15 @@ checks the important ones again from outside, through /proc). Order matters:
 
 1. fds: keep only the request pipe (fd 3) and the result pipe (fd 4); 0-2 become /dev/null.
 2. ``setsid`` (no controlling terminal: TIOCSTI needs one).
-3. as root: new net/mount/ipc namespaces (owned by the initial user namespace), mounts private.
-4. drop to the sandbox uid/gid (all capabilities go with uid 0).
-5. a new user namespace (as the unprivileged uid; when not root this is what lets step 3 happen).
-6. ``chroot`` into an empty, root-owned directory: every module the child may use was imported
-   by the zygote before the fork, so the child needs no file at all (this also side-steps
-   the Python under /root/.pyenv that nobody cannot read).
+3. new net/mount/ipc namespaces (as root directly; when not root, inside a new user namespace).
+4. an empty root: a read-only, empty tmpfs becomes ``/`` through ``pivot_root`` in the new mount
+   namespace (falling back to ``chroot`` into an empty root-owned directory). Every module the
+   child may use was imported by the zygote before the fork, so the child needs no file at
+   all -- which also side-steps the Python under /root/.pyenv that nobody cannot read.
+5. as root: drop to the sandbox uid/gid (capabilities go with uid 0; a child that stays uid 0
+   exits at once, in every mode).
+6. as root: a new user namespace, now as the unprivileged uid (pivot_root, unlike chroot,
+   still allows one).
 7. drop every capability held in the new user namespace.
 8. rlimits (CPU soft = hard, AS relative to the current VmSize, FSIZE 0, NPROC 0, NOFILE small,
    CORE 0), parent-death signal, not dumpable, no_new_privs.
@@ -156,6 +159,10 @@ def _chroot_to_empty(empty_root: str) -> None:
     os.chdir("/")
 
 
+layers_timings: dict[str, float] = {}
+"""Seconds per step of the last apply(), sent to the parent with the hello (diagnostics only)."""
+
+
 def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dict, dict]:
     """Confine the calling (freshly forked, single-threaded) process. Returns (layers, errors)."""
     layers: dict[str, bool] = {}
@@ -234,5 +241,6 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
     step("no_new_privs", lambda: _check(_libc.prctl(seccomp.PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), "prctl"))
     step("landlock", _apply_landlock)
     step("seccomp", lambda: seccomp.install(_seccomp_template(), os.getpid()))
-    errors["_timings_ms"] = " ".join(f"{k}={v * 1e3:.2f}" for k, v in timings.items())
+    layers_timings.clear()
+    layers_timings.update(timings)
     return layers, errors

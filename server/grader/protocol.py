@@ -155,11 +155,24 @@ def decode_value(data: bytes) -> Any:
 
 # ---------------------------------------------------------------- frames over fds
 
-def write_frame(fd: int, payload: bytes) -> None:
+def write_frame(fd: int, payload: bytes, deadline: float | None = None) -> None:
+    """Write one frame. With a deadline the fd must be non-blocking: a peer that stops
+    reading then costs a Timeout, not a thread blocked forever."""
     data = HEADER.pack(len(payload)) + payload
     view = memoryview(data)
     while view:
-        n = os.write(fd, view)
+        if deadline is not None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise Timeout()
+            poller = select.poll()
+            poller.register(fd, select.POLLOUT)
+            if not poller.poll(max(1, int(remaining * 1000))):
+                raise Timeout()
+        try:
+            n = os.write(fd, view)
+        except BlockingIOError:
+            continue
         view = view[n:]
 
 

@@ -235,6 +235,7 @@ class Session:
         self._deadline = self._start + self._limits.wall_seconds
         self._forked = self._grader._zygote_fork()
         try:
+            os.set_blocking(self._forked.req_w, False)
             hello = self._read()
             if not isinstance(hello, dict) or hello.get("op") != "hello":
                 raise SandboxUnavailable("the child did not start properly")
@@ -299,8 +300,11 @@ class Session:
 
     def _send(self, msg: dict) -> None:
         try:
-            protocol.write_frame(self._forked.req_w, protocol.dumps(msg))
-        except (BrokenPipeError, OSError):
+            protocol.write_frame(self._forked.req_w, protocol.dumps(msg), self._deadline)
+        except protocol.Timeout:
+            self._die(StudentCodeError(
+                "timeout", f"Your code ran for more than {self._limits.wall_seconds:g} s (wall clock)."))
+        except OSError:  # BrokenPipeError: the child is gone
             self._die(self._classify_exit())
 
     def _reply(self, what: str) -> dict:
@@ -388,6 +392,7 @@ class Grader:
         self._reason: str | None = "not started"
         self._available = False
         self._report: dict = {}
+        self._last_restart = 0.0
 
     # ---------------------------------------------------------------- start / stop / status
 
@@ -450,9 +455,22 @@ class Grader:
     # ---------------------------------------------------------------- sessions
 
     def session(self, code: str) -> Session:
+        self._restart_if_zygote_died()
         if not self.available:
             raise SandboxUnavailable(self.status()["reason"] or "the grader is not available")
         return Session(self, code)
+
+    def _restart_if_zygote_died(self) -> None:
+        """A dead zygote (killed by an operator, OOM, ...) is replaced, at most once a second."""
+        zygote = self._zygote
+        if not self._available or zygote is None or zygote.alive():
+            return
+        now = time.monotonic()
+        if now - self._last_restart < 1.0:
+            return
+        self._last_restart = now
+        log.warning("grader zygote died (%s); restarting", zygote.death_reason)
+        self.start()
 
     def _zygote_fork(self) -> _Forked:
         zygote = self._zygote

@@ -17,3 +17,13 @@ def grader():
     assert g.available, g.status()
     yield g
     g.stop()
+
+
+@pytest.fixture(scope="session")
+def quick_grader():
+    """Short limits, for the cases that must run into the CPU or wall clock."""
+    g = Grader(limits=Limits(cpu_seconds=1, wall_seconds=1.5), dev_mode=False)
+    g.start()
+    assert g.available, g.status()
+    yield g
+    g.stop()
