@@ -1,0 +1,134 @@
+// The lab result plots: pure functions draw(ctx, view, outcome) per outcome kind. They keep
+// no state; lab.js sizes the canvas and calls drawOutcome again whenever it resizes.
+
+import { axes, clear, color, dots, font, label, legend, polygon, polyline, scale } from "./draw.js";
+
+const PAD = { left: 56, right: 16, top: 34, bottom: 46 };
+
+function plotRect(x0, y0, w, h) {
+  return { x: x0 + PAD.left, y: y0 + PAD.top, w: Math.max(40, w - PAD.left - PAD.right),
+           h: Math.max(40, h - PAD.top - PAD.bottom) };
+}
+
+function title(ctx, text, x, y) {
+  label(ctx, text, x, y, { size: 13, weight: 650, baseline: "top" });
+}
+
+/** DAgger: held-out drift per round with the student's aggregation, against BC and the expert. */
+function drawDagger(ctx, view, o) {
+  const r = plotRect(0, 0, view.width, view.height);
+  const n = o.drift.length;
+  const top = Math.max(...o.drift, o.bc_drift) * 1.12 || 1;
+  const x = scale([0, Math.max(1, n - 1)], [r.x, r.x + r.w]);
+  const y = scale([0, top], [r.y + r.h, r.y]);
+  axes(ctx, r, x, y, { xlabel: "DAgger round (0 = behavior cloning)", ylabel: "held-out drift",
+                       xticks: o.iterations });
+  const bc = [[r.x, y(o.bc_drift)], [r.x + r.w, y(o.bc_drift)]];
+  polyline(ctx, bc, { stroke: color("ink"), width: 1.5, dash: [6, 5] });
+  polyline(ctx, [[r.x, y(o.expert_drift)], [r.x + r.w, y(o.expert_drift)]],
+           { stroke: color("teal"), width: 1.5, dash: [2, 4] });
+  const pts = o.drift.map((d, i) => [x(i), y(d)]);
+  polyline(ctx, pts, { stroke: color("warm"), width: 2.5 });
+  dots(ctx, pts, { fill: color("warm"), r: 4 });
+  label(ctx, `BC ${o.bc_drift.toFixed(2)}`, r.x + r.w - 4, y(o.bc_drift) - 6,
+        { fill: color("ink"), align: "right" });
+  legend(ctx, [{ color: "warm", label: "your aggregation", kind: "line" },
+               { color: "ink", label: "behavior cloning", kind: "line" },
+               { color: "teal", label: "expert", kind: "line" }], r.x, 14);
+}
+
+/** Mean vs mode: the demos' histogram, the rock, the regressor's mean and the committed mode. */
+function drawMeanVsMode(ctx, view, o) {
+  const r = plotRect(0, 0, view.width, view.height);
+  const lo = -1, hi = 1, bins = 40, width = (hi - lo) / bins;
+  const counts = new Array(bins).fill(0);
+  for (const a of o.demos) {
+    const i = Math.min(bins - 1, Math.max(0, Math.floor((a - lo) / width)));
+    counts[i] += 1;
+  }
+  const top = Math.max(...counts) * 1.25 || 1;
+  const x = scale([lo, hi], [r.x, r.x + r.w]);
+  const y = scale([0, top], [r.y + r.h, r.y]);
+  polygon(ctx, [[x(-o.rock), r.y], [x(o.rock), r.y], [x(o.rock), r.y + r.h], [x(-o.rock), r.y + r.h]],
+          { fill: color("red", 0.12) });
+  label(ctx, "rock", x(0), r.y + 4, { fill: color("red"), align: "center", baseline: "top", weight: 600 });
+  axes(ctx, r, x, y, { xlabel: "steering at the rock (− left, + right)", ylabel: "demos",
+                       grid: false });
+  ctx.save();
+  ctx.fillStyle = color("teal", 0.75);
+  counts.forEach((c, i) => {
+    if (!c) return;
+    const x0 = x(lo + i * width), x1 = x(lo + (i + 1) * width);
+    ctx.fillRect(x0 + 0.5, y(c), Math.max(1, x1 - x0 - 1), y(0) - y(c));
+  });
+  ctx.restore();
+  const clampX = (v) => x(Math.max(lo, Math.min(hi, v)));
+  if (Number.isFinite(o.mean)) {
+    polyline(ctx, [[clampX(o.mean), r.y + 18], [clampX(o.mean), r.y + r.h]], { stroke: color("blue"), width: 2.5 });
+    label(ctx, `mean ${o.mean.toFixed(2)}: ${fmt(o.mean_miss)} from any demo`, clampX(o.mean), r.y + 20,
+          { fill: color("blue"), align: o.mean > 0.3 ? "right" : "left", baseline: "top" });
+  }
+  if (Number.isFinite(o.mode)) {
+    const mx = clampX(o.mode);
+    polyline(ctx, [[mx, r.y + 44], [mx, r.y + r.h]], { stroke: color("warm"), width: 2.5, dash: [5, 4] });
+    label(ctx, `mode ${o.mode.toFixed(2)}`, mx, r.y + 44,
+          { fill: color("warm"), align: o.mode > 0 ? "right" : "left", baseline: "bottom" });
+  }
+  legend(ctx, [{ color: "teal", label: "demonstrated swerves", kind: "box" },
+               { color: "blue", label: "MSE regressor (mean)", kind: "line" },
+               { color: "warm", label: "committed mode", kind: "line" }], r.x, 14);
+}
+
+/** GAIL: per-round discriminator accuracy, mean reward and distance to the expert. */
+function drawGail(ctx, view, o) {
+  const panels = [
+    { key: "accuracy", title: "discriminator accuracy", stroke: "ink", lo: 0, hi: 1, ref: 0.5 },
+    { key: "reward", title: "policy's mean reward", stroke: "warm" },
+    { key: "distance", title: "policy → expert distance", stroke: "teal", lo: 0 },
+  ];
+  const stacked = view.width < 620;
+  const pw = stacked ? view.width : view.width / panels.length;
+  const ph = stacked ? view.height / panels.length : view.height;
+  panels.forEach((p, i) => {
+    const vals = (o[p.key] || []).filter(Number.isFinite);
+    if (!vals.length) return;
+    const x0 = stacked ? 0 : i * pw, y0 = stacked ? i * ph : 0;
+    const r = plotRect(x0, y0, pw, ph);
+    const first = p.key === "distance" ? 0 : 1;
+    const n = vals.length;
+    let lo = p.lo ?? Math.min(0, ...vals), hi = p.hi ?? Math.max(...vals) * 1.1;
+    if (!(hi > lo)) hi = lo + 1;
+    const x = scale([first, first + Math.max(1, n - 1)], [r.x, r.x + r.w]);
+    const y = scale([lo, hi], [r.y + r.h, r.y]);
+    axes(ctx, r, x, y, { xlabel: "round" });
+    if (p.ref !== undefined) {
+      polyline(ctx, [[r.x, y(p.ref)], [r.x + r.w, y(p.ref)]], { stroke: color("muted"), width: 1, dash: [4, 4] });
+    }
+    polyline(ctx, vals.map((v, j) => [x(first + j), y(v)]), { stroke: color(p.stroke), width: 2.2 });
+    title(ctx, p.title, r.x, y0 + 10);
+  });
+}
+
+function fmt(v) {
+  return Number.isFinite(v) ? (+v.toPrecision(3)).toString() : String(v);
+}
+
+const DRAW = { dagger: drawDagger, mean_vs_mode: drawMeanVsMode, gail: drawGail };
+
+/** The canvas height (CSS px) an outcome wants at a given width. */
+export function outcomeHeight(outcome, width) {
+  if (outcome?.kind === "gail" && width < 620) return 3 * 200;
+  return Math.round(Math.min(340, Math.max(240, width * 0.42)));
+}
+
+/** Draw an outcome; returns false when there is nothing to plot. */
+export function drawOutcome(ctx, view, outcome) {
+  const draw = outcome && DRAW[outcome.kind];
+  clear(ctx, view);
+  if (!draw) return false;
+  ctx.save();
+  ctx.font = font(12);
+  draw(ctx, view, outcome);
+  ctx.restore();
+  return true;
+}
