@@ -272,7 +272,7 @@ export async function mountLab(el, api) {
                                          "aria-label": "Outcome of your code" }) : null;
     const heading = res.status === "graded" ? (full ? "Full marks" : "Graded")
       : res.status === "error" ? "Your code did not run" : "Not graded";
-    result.replaceChildren(
+    result.replaceChildren(...[
       h("div", { class: `lab-score lab-score-${full ? "full" : res.status}` }, [
         h("span", { class: "lab-score-value" }, `${fmtScore(res.score)} / ${fmtScore(res.max_score)}`),
         h("span", { class: "lab-score-label" }, heading),
@@ -283,7 +283,7 @@ export async function mountLab(el, api) {
       canvas ? h("div", { class: "lab-plot-wrap" }, canvas) : null,
       h("ol", { class: "lab-tests" }, rows),
       fromHistory && res.code ? h("button", { type: "button", class: "link", "data-action": "load" }, "Load this code into the editor") : null,
-    );
+    ].filter(Boolean));
     result.querySelector('[data-action="load"]')?.addEventListener("click", () => {
       editor.value = res.code;
       store?.setItem(draftKey(labId), res.code);

@@ -63,16 +63,22 @@ function drawMeanVsMode(ctx, view, o) {
   });
   ctx.restore();
   const clampX = (v) => x(Math.max(lo, Math.min(hi, v)));
+  const side = (v) => (v > 0.2 ? "right" : "left");     // labels grow away from the plot's edge
+  const nudge = (v) => (side(v) === "right" ? -6 : 6);
   if (Number.isFinite(o.mean)) {
-    polyline(ctx, [[clampX(o.mean), r.y + 18], [clampX(o.mean), r.y + r.h]], { stroke: color("blue"), width: 2.5 });
-    label(ctx, `mean ${o.mean.toFixed(2)}: ${fmt(o.mean_miss)} from any demo`, clampX(o.mean), r.y + 20,
-          { fill: color("blue"), align: o.mean > 0.3 ? "right" : "left", baseline: "top" });
+    const mx = clampX(o.mean);
+    polyline(ctx, [[mx, r.y + 20], [mx, r.y + r.h]], { stroke: color("blue"), width: 2.5 });
+    label(ctx, `mean ${fmt2(o.mean)}`, mx + nudge(o.mean), r.y + 22,
+          { fill: color("blue"), align: side(o.mean), baseline: "top", weight: 650 });
+    label(ctx, `${fmt(o.mean_miss)} from the nearest demo`, mx + nudge(o.mean), r.y + 38,
+          { fill: color("blue"), align: side(o.mean), baseline: "top" });
   }
   if (Number.isFinite(o.mode)) {
     const mx = clampX(o.mode);
-    polyline(ctx, [[mx, r.y + 44], [mx, r.y + r.h]], { stroke: color("warm"), width: 2.5, dash: [5, 4] });
-    label(ctx, `mode ${o.mode.toFixed(2)}`, mx, r.y + 44,
-          { fill: color("warm"), align: o.mode > 0 ? "right" : "left", baseline: "bottom" });
+    const ly = r.y + r.h * 0.45;
+    polyline(ctx, [[mx, ly], [mx, r.y + r.h]], { stroke: color("warm"), width: 2.5, dash: [5, 4] });
+    label(ctx, `mode ${fmt2(o.mode)}`, mx + nudge(o.mode), ly,
+          { fill: color("warm"), align: side(o.mode), baseline: "top", weight: 650 });
   }
   legend(ctx, [{ color: "teal", label: "demonstrated swerves", kind: "box" },
                { color: "blue", label: "MSE regressor (mean)", kind: "line" },
@@ -84,7 +90,7 @@ function drawGail(ctx, view, o) {
   const panels = [
     { key: "accuracy", title: "discriminator accuracy", stroke: "ink", lo: 0, hi: 1, ref: 0.5 },
     { key: "reward", title: "policy's mean reward", stroke: "warm" },
-    { key: "distance", title: "policy → expert distance", stroke: "teal", lo: 0 },
+    { key: "distance", title: "distance to the expert", stroke: "teal", lo: 0 },
   ];
   const stacked = view.width < 620;
   const pw = stacked ? view.width : view.width / panels.length;
@@ -105,8 +111,13 @@ function drawGail(ctx, view, o) {
       polyline(ctx, [[r.x, y(p.ref)], [r.x + r.w, y(p.ref)]], { stroke: color("muted"), width: 1, dash: [4, 4] });
     }
     polyline(ctx, vals.map((v, j) => [x(first + j), y(v)]), { stroke: color(p.stroke), width: 2.2 });
-    title(ctx, p.title, r.x, y0 + 10);
+    title(ctx, p.title, x0 + 12, y0 + 10);
   });
+}
+
+function fmt2(v) {
+  const t = v.toFixed(2);
+  return t === "-0.00" ? "0.00" : t;
 }
 
 function fmt(v) {
