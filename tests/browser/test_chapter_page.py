@@ -1,0 +1,152 @@
+"""What a student sees in a real browser: the home page, every chapter page, the road
+simulation driven from the page, the quiz, and the page-weight budget (SPEC §10)."""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+
+from server import content
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[2]
+PAGE_BUDGET_BYTES = 300 * 1024
+#: the road's models may need training on a cold test cache before `ready`
+READY_TIMEOUT_MS = 120_000
+
+
+def _settled(page) -> None:
+    """Wait until every widget placeholder on the page has been mounted."""
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('.quiz-widget, .sim-widget, .lab-widget')]"
+        ".every(el => el.dataset.state)")
+
+
+def _pixels(png: bytes):
+    from PIL import Image
+    return Image.open(io.BytesIO(png)).convert("RGB")
+
+
+def test_home_page_lists_the_ten_chapters(page, live_server):
+    page.goto(live_server + "/")
+    titles = page.locator(".chapter-item .ch-title").all_inner_texts()
+    assert len(titles) == 10
+    for meta, shown in zip(content.chapters(), titles):
+        assert meta.title in shown
+    assert page.locator("h1").inner_text() == content.lecture().title
+
+
+@pytest.mark.parametrize("chapter_id", range(10))
+def test_every_chapter_page_loads_without_console_errors(page, live_server, chapter_id):
+    meta = content.chapter(chapter_id)
+    response = page.goto(f"{live_server}/chapters/{chapter_id}")
+    assert response.status == 200
+    assert page.locator("main h1").inner_text() == meta.title
+    _settled(page)
+    page.wait_for_timeout(300)
+    assert page.console_errors == []
+
+
+def test_a_chapter_page_transfers_at_most_300_kb(page, live_server):
+    responses = []
+    page.on("response", responses.append)
+    page.goto(f"{live_server}/chapters/0", wait_until="networkidle")
+    _settled(page)
+    total = 0
+    for r in responses:
+        sizes = r.request.sizes()
+        total += sizes["responseBodySize"] + sizes["responseHeadersSize"]
+    assert 0 < total <= PAGE_BUDGET_BYTES, f"{total} bytes over {len(responses)} responses"
+
+
+def test_unknown_chapter_is_a_friendly_404(page, live_server):
+    response = page.goto(f"{live_server}/chapters/42")
+    assert response.status == 404
+    assert "no chapter 42" in page.locator("h1").inner_text().lower()
+
+
+def test_pressing_run_shows_the_road_and_a_moving_car(page, live_server):
+    if not (ROOT / "static/js/sims/road.js").exists():
+        pytest.skip("the road widget (static/js/sims/road.js) is not written yet")
+    page.goto(f"{live_server}/chapters/0")
+    widget = page.locator('.sim-widget[data-sim="road"]')
+    run = widget.locator('button[data-action="run"]')
+    run.wait_for()
+    page.wait_for_function(
+        "() => { const b = document.querySelector('.sim-widget[data-sim=road] button[data-action=run]');"
+        " return b && !b.disabled; }", timeout=READY_TIMEOUT_MS)
+    canvas = widget.locator("canvas")
+    canvas.scroll_into_view_if_needed()
+    page.wait_for_timeout(400)
+    before = canvas.screenshot()
+    img = _pixels(before)
+    colours = img.getcolors(maxcolors=1 << 20) or []
+    assert len(colours) > 20, "the canvas looks blank before Run"
+    # the road: the expert's band is teal (hue between green and blue, green above red)
+    teal = sum(n for n, (r, g, b) in colours if g > r + 30 and b > r + 20)
+    assert teal > 0.005 * img.width * img.height, "no teal expert band on the canvas"
+
+    run.click()
+    expect_running = widget.locator('button[data-action="run"]', has_text="Pause")
+    expect_running.wait_for(timeout=5_000)
+    page.wait_for_timeout(1200)
+    after = canvas.screenshot()
+    a, b = _pixels(before), _pixels(after)
+    assert a.size == b.size
+    changed = sum(1 for p, q in zip(a.getdata(), b.getdata()) if p != q)
+    assert changed > 0.001 * a.width * a.height, "the canvas did not change while running"
+    assert "step" in widget.locator(".sim-status").inner_text().lower()
+
+    # keyboard: Space on the focused widget pauses, R resets
+    widget.locator(".sim-card").focus()
+    page.keyboard.press("Space")
+    widget.locator('button[data-action="run"]', has_text="Run").wait_for(timeout=5_000)
+    assert page.console_errors == []
+
+
+def test_answering_the_quiz_shows_the_explanation_and_survives_a_reload(page, live_server):
+    quiz = content.quiz("q0")
+    wrong = next(i for i in range(len(quiz.choices)) if i != quiz.answer)
+    page.goto(f"{live_server}/chapters/0")
+    box = page.locator('.quiz-widget[data-quiz="q0"]')
+    box.locator(".quiz-choice").nth(wrong).click()
+    box.get_by_role("button", name="Check answer").click()
+    feedback = box.locator(".quiz-feedback")
+    feedback.wait_for()
+    assert "Not quite" in feedback.inner_text()
+    assert quiz.explanations[wrong] in feedback.inner_text()
+    assert "1 attempt" in box.locator(".quiz-attempts").inner_text()
+
+    box.locator(".quiz-choice").nth(quiz.answer).click()
+    box.get_by_role("button", name="Check answer").click()
+    box.locator(".quiz-feedback.is-correct").wait_for()
+    assert quiz.explanations[quiz.answer] in feedback.inner_text()
+    assert "2 attempts" in box.locator(".quiz-attempts").inner_text()
+
+    page.reload()
+    box.locator(".quiz-feedback.is-correct").wait_for()
+    assert quiz.explanations[quiz.answer] in box.locator(".quiz-feedback").inner_text()
+    assert box.locator("input[type=radio]").nth(quiz.answer).is_checked()
+
+    page.goto(live_server + "/")
+    item = page.locator('.chapter-item[data-chapter="0"]')
+    item.locator(".mark", has_text="Quiz").wait_for()
+    assert "Read" in item.locator(".marks").inner_text()
+    assert page.console_errors == []
+
+
+def test_chapter_pages_fit_a_phone_screen(browser, live_server):
+    context = browser.new_context(viewport={"width": 390, "height": 844}, device_scale_factor=2)
+    pg = context.new_page()
+    try:
+        for chapter_id in (0, 3, 7, 9):
+            pg.goto(f"{live_server}/chapters/{chapter_id}")
+            _settled(pg)
+            width = pg.evaluate("document.documentElement.scrollWidth")
+            assert width <= 390, f"chapter {chapter_id} scrolls sideways ({width}px)"
+        pg.goto(live_server + "/")
+        assert pg.evaluate("document.documentElement.scrollWidth") <= 390
+    finally:
+        context.close()
