@@ -31,6 +31,7 @@ ALLOWED_DTYPES = frozenset(
      "float16", "float32", "float64"]
 )
 _MARKERS = ("__ndarray__", "__tuple__")
+_NATIVE = {np.dtype(name): name for name in ALLOWED_DTYPES}  # dtype.name is slow Python code
 
 
 class ProtocolError(ValueError):
@@ -81,11 +82,15 @@ def to_tree(value: Any, depth: int = 0) -> Any:
 
 
 def _array_tree(a: np.ndarray) -> dict:
-    if a.dtype.name not in ALLOWED_DTYPES:
-        raise ProtocolError(f"arrays of dtype {a.dtype} cannot be returned")
+    name = _NATIVE.get(a.dtype)
+    if name is None:
+        if a.dtype.kind not in "biuf" or a.dtype.name not in ALLOWED_DTYPES:
+            raise ProtocolError(f"arrays of dtype {a.dtype} cannot be returned")
+        a = a.astype(a.dtype.newbyteorder("="))  # big-endian and friends
+        name = _NATIVE[a.dtype]
     if a.ndim > MAX_NDIM:
         raise ProtocolError("array has too many dimensions")
-    return {"__ndarray__": a.ravel().tolist(), "dtype": a.dtype.name, "shape": list(a.shape)}
+    return {"__ndarray__": np.asarray(a).ravel().tolist(), "dtype": name, "shape": list(a.shape)}
 
 
 def from_tree(tree: Any, depth: int = 0) -> Any:
@@ -118,10 +123,13 @@ def _array_from_tree(tree: dict) -> np.ndarray:
         raise ProtocolError("malformed array shape")
     if math.prod(shape) != len(flat):
         raise ProtocolError("array shape does not match its data")
-    if not all(type(x) in (int, float, bool) for x in flat):
-        raise ProtocolError("array elements must be numbers")
     try:
-        return np.array(flat, dtype=dtype).reshape(shape)
+        # no dtype first: strings, None, nested lists or huge ints give a non-numeric or
+        # non-flat array instead of being silently converted
+        raw = np.array(flat)
+        if raw.ndim != 1 or (raw.size and raw.dtype.kind not in "biuf"):
+            raise ProtocolError("array elements must be numbers")
+        return raw.astype(dtype).reshape(shape)
     except (ValueError, OverflowError, TypeError) as e:
         raise ProtocolError(f"bad array data: {e}") from None
 

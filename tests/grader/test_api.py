@@ -137,3 +137,76 @@ def test_stop_then_unavailable():
     assert not g.available
     with pytest.raises(SandboxUnavailable):
         g.session("def f():\n    return 1\n")
+
+
+EVERYDAY = '''
+import math, random, statistics, json, re, itertools, functools, collections, dataclasses, datetime, time
+import numpy as np
+
+@dataclasses.dataclass
+class P:
+    x: float
+
+def f():
+    rng = np.random.default_rng()          # OS entropy: getrandom
+    a = rng.normal(size=(20, 4))
+    w = np.linalg.solve(a.T @ a + np.eye(4), a.T @ np.ones(20))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    spec = np.fft.rfft(a[:, 0])
+    np.random.seed(0); np.random.rand(3)
+    out = {
+        "w": w.shape, "s": bool((s > 0).all()), "fft": len(spec), "sorted": sorted([3, 1, 2]),
+        "fmt": f"{math.pi:.3f} {1e-9:g}", "stats": statistics.mean([1, 2, 3]), "rand": 0 <= random.random() < 1,
+        "json": json.loads(json.dumps({"k": [1]})), "re": re.findall(r"\\d+", "a1b22"),
+        "iter": list(itertools.accumulate([1, 2, 3])), "counter": collections.Counter("aab")["a"],
+        "p": P(1.5).x, "now": datetime.datetime.now().year > 2000, "t": time.time() > 0,
+        "perf": time.perf_counter() >= 0, "gen": sum(i * i for i in range(10)),
+        "where": np.where(a > 0, 1, 0).sum() >= 0, "clip": float(np.clip(5, 0, 1)),
+        "lse": float(np.logaddexp(0, 0)), "argmin": int(np.argmin([3, 1, 2])), "enc": "é".encode("latin-1").hex(),
+    }
+    try:
+        {}["missing"]
+    except KeyError:
+        out["caught"] = True
+    return out
+'''
+
+
+def test_everyday_numpy_and_stdlib_work_inside_the_sandbox(grader):
+    v = run(grader, EVERYDAY)
+    assert v["w"] == (4,) and v["s"] and v["fft"] == 11 and v["sorted"] == [1, 2, 3]
+    assert v["fmt"] == "3.142 1e-09" and v["re"] == ["1", "22"] and v["iter"] == [1, 3, 6]
+    assert v["counter"] == 2 and v["p"] == 1.5 and v["now"] and v["caught"] and v["enc"] == "e9"
+
+
+def test_zygote_is_replaced_after_it_dies():
+    g = Grader()
+    g.start()
+    try:
+        old = g._zygote.proc
+        old.kill()
+        old.wait()
+        deadline = time.monotonic() + 2
+        while g._zygote.alive() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert run(g, "def f():\n    return 7\n") == 7
+        assert g._zygote.proc.pid != old.pid and g.available
+    finally:
+        g.stop()
+
+
+def test_dev_mode_is_reported():
+    g = Grader(dev_mode=True)
+    g.start()
+    try:
+        assert g.status()["dev_mode"] is True and g.available
+    finally:
+        g.stop()
+
+
+def test_elapsed_counts_cpu_and_wall(grader):
+    code = "import time\ndef burn():\n    t = time.process_time()\n    while time.process_time() - t < 0.2:\n        pass\n"
+    with grader.session(code) as child:
+        child.call("burn")
+        cpu, wall = child.elapsed
+    assert 0.15 < cpu < 1.5 and wall >= cpu * 0.9
