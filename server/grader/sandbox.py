@@ -80,13 +80,13 @@ class _Zygote:
     def __init__(self, limits: Limits):
         self.limits = limits
         parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        server_dir = str(Path(__file__).resolve().parent.parent)
+        package_dir = str(Path(__file__).resolve().parent)
         env = {"PATH": "/usr/bin:/bin", "LANG": "C.UTF-8", "OPENBLAS_NUM_THREADS": "1",
                "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1"}
         from .zygote import BOOT
 
         self.proc = subprocess.Popen(
-            [sys.executable, "-I", "-c", BOOT, server_dir, str(child_sock.fileno()),
+            [sys.executable, "-I", "-c", BOOT, package_dir, str(child_sock.fileno()),
              json.dumps(dataclasses.asdict(limits))],
             pass_fds=[child_sock.fileno()], env=env, cwd="/", stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL, start_new_session=True,

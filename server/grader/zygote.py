@@ -2,8 +2,8 @@
 child per submission.
 
 It is started with a clean environment (no server secrets, BLAS pinned to one thread) by
-``python -I -c`` with only ``server/`` on sys.path, so that the ``server`` package (and the app
-with its tokens and lab files) is never imported here: a child can read all of the zygote's
+``python -I -c`` that loads only this package from its directory, so the ``server`` package
+(the app with its tokens and lab files) is never imported here: a child can read all of the zygote's
 memory, so the zygote holds nothing but code. It never sees submissions either; a child
 receives its code from the parent over its own pipe.
 
@@ -184,10 +184,14 @@ def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
 
 
 BOOT = (
-    "import sys; sys.path.insert(0, sys.argv[1]); "
+    "import sys, importlib.util as u; d = sys.argv[1]; "
+    "s = u.spec_from_file_location('grader', d + '/__init__.py', submodule_search_locations=[d]); "
+    "m = u.module_from_spec(s); sys.modules['grader'] = m; s.loader.exec_module(m); "
     "from grader import zygote; zygote.main(int(sys.argv[2]), sys.argv[3])"
 )
-"""Passed to ``python -I -c``; argv: the server/ directory, the control fd, limits as JSON."""
+"""Passed to ``python -I -c``; argv: this package's directory, the control fd, limits as JSON.
+The package is loaded from its directory alone, so neither ``server`` nor anything beside it
+(labs, settings, tokens) is importable by name in the zygote."""
 
 if __name__ == "__main__":  # pragma: no cover - started through BOOT
     sys.exit("start the zygote through server.grader.Grader")

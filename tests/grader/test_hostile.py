@@ -619,3 +619,55 @@ def test_parent_write_cannot_block_on_a_child_that_stops_reading(quick_grader):
 def test_lookalike_function_name_is_missing(grader):
     e = refused(grader, "def aggreg\u0430te(a):\n    return a\n", "aggregate", 1)  # Cyrillic a
     assert e.kind == "missing_function"
+
+
+def test_self_sigstop_is_a_timeout_not_a_hang(quick_grader):
+    e = error_of(quick_grader, "import os, signal\ndef f():\n    os.kill(os.getpid(), signal.SIGSTOP)\n")
+    assert e.kind == "timeout"
+
+
+def test_segfault_is_a_crash(grader):
+    e = refused(grader, "import ctypes\ndef f():\n    return ctypes.c_char.from_address(16).value\n")
+    assert e.kind == "crashed" and "SIGSEGV" in e.message
+
+
+def test_zygote_sees_no_server_modules_or_secrets(grader):
+    v = run(grader, code("""
+        import sys, os
+        def f():
+            return [sorted(m for m in sys.modules if m.split(".")[0] in ("server", "labs", "sims", "fastapi", "sqlalchemy", "torch")),
+                    sorted(os.environ)]
+    """))
+    assert v[0] == []
+    assert set(v[1]) <= {"PATH", "LANG", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                         "NUMEXPR_NUM_THREADS", "LC_CTYPE"}
+
+
+ATTACKS = [
+    "import os\ndef f():\n    while True:\n        os.fork()\n",
+    "import os\ndef f():\n    os.kill(-1, 9)\n",
+    "import numpy as np\ndef f():\n    return np.ones(2**30)\n",
+    "def f():\n    x = [bytearray(1 << 20) for _ in range(10**5)]\n",
+    "def f():\n    while True:\n        pass\n",
+    "def f():\n    for _ in range(4096):\n        print('x' * (1 << 20))\n",
+    "import ctypes\ndef f():\n    ctypes.c_char.from_address(16).value\n",
+    "def f():\n    return list(range(10**6))\n",
+]
+
+
+def test_attack_storm_does_not_disturb_concurrent_honest_grades(quick_grader):
+    from concurrent.futures import ThreadPoolExecutor
+
+    def attack(i):
+        try:
+            run(quick_grader, ATTACKS[i % len(ATTACKS)])
+        except StudentCodeError:
+            return True
+        return False
+
+    with ThreadPoolExecutor(24) as pool:
+        attacks = [pool.submit(attack, i) for i in range(16)]
+        honest = [pool.submit(honest_ok, quick_grader, i) for i in range(48)]
+        assert all(h.result() for h in honest)
+        assert all(a.result() for a in attacks)
+    assert quick_grader.available
