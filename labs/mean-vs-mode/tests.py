@@ -54,8 +54,15 @@ def _mean_misconception(got: float, actions: np.ndarray) -> str | None:
     return None
 
 
+def _student_mean(call, ctx: Context, actions: np.ndarray) -> float:
+    key = ("mean", id(actions))          # the trap test reuses the balanced set's answer
+    if key not in ctx.cache:
+        ctx.cache[key] = call("mean_action", actions)
+    return as_float(ctx.cache[key], "mean_action")
+
+
 def _check_mean(call, ctx: Context, actions: np.ndarray, what: str, points: float) -> Verdict:
-    got = as_float(call("mean_action", actions), "mean_action")
+    got = _student_mean(call, ctx, actions)
     want = ctx.ref.mean_action(actions)
     if close(got, want):
         return Verdict(points, f"On {what} you return {fmt(got)}, the average of the demos — "
@@ -162,7 +169,7 @@ def nearest(call, ctx: Context) -> Verdict:
 
 @suite.test("the averaging trap, measured with your functions", 2)
 def trap(call, ctx: Context) -> Verdict:
-    mean = as_float(call("mean_action", BALANCED), "mean_action")
+    mean = _student_mean(call, ctx, BALANCED)
     mean_miss = as_float(call("miss_distance", mean, BALANCED), "miss_distance")
     sample = float(BALANCED[0] + 0.03)          # one draw a multimodal policy might make
     mode = as_float(call("nearest_mode", sample, MODES), "nearest_mode")

@@ -81,8 +81,13 @@ def get_lab(lab_id: str) -> dict:
                         429: {"description": "one in flight per student, rate limit, or queue full"},
                         503: {"description": "the sandboxed grader is unavailable"}})
 async def submit(lab_id: str, body: SubmissionIn, request: Request,
-                 student: Student = Depends(current_student)) -> JSONResponse:
+                 student: Student = Depends(current_student),
+                 auth_db: Session = Depends(get_db)) -> JSONResponse:
     """Grade ``code`` in the sandbox and return the result (stored before it is returned)."""
+    # The token lookup's session (shared with current_student) would otherwise hold a pooled
+    # connection for the whole grading; hand it back now. Storage opens its own session.
+    student_id = student.id
+    auth_db.close()
     lab = _lab(lab_id)
     size = len(body.code.encode("utf-8", "surrogatepass"))
     if size > MAX_CODE_BYTES:
@@ -92,11 +97,11 @@ async def submit(lab_id: str, body: SubmissionIn, request: Request,
     grader = _grader_or_503(request)
     service = lab_service(request)
     try:
-        admission = service.admit(student.id)
+        admission = service.admit(student_id)
     except Refused as r:
         raise HTTPException(429, r.detail, headers={"Retry-After": str(r.retry_after)}) from None
     db = request.app.state.db
-    student_id, submission_id = student.id, new_id()
+    submission_id = new_id()
     try:
         loop = asyncio.get_running_loop()
         result = await loop.run_in_executor(

@@ -1,0 +1,256 @@
+"""Benchmark (not a test): lab grading over HTTP, 16 concurrent clients, SPEC §10.
+
+    .venv/bin/python tests/bench/bench_grading.py [--clients 16] [--per-client 40]
+                                                  [--baseline-per-client 8] [--lab mean-vs-mode]
+
+Starts the real app in a subprocess (uvicorn on 127.0.0.1, a free port, a temp data dir,
+the real sandboxed grader), registers one student per client, and has every client POST the
+lab's reference solution back to back (closed loop: the next POST leaves when the previous
+answer arrives). Latency is measured from POST to response; the server's own grading time
+(``execution_time`` in each result) is reported beside it.
+
+Then, in the same run, the same thing with the app's grader swapped for a runner that starts
+a fresh ``python -c "import numpy ..."`` per submission (no zygote, no sandbox: the cheapest
+honest alternative) — same HTTP path, same hidden tests, same storage — and prints the ratio.
+
+The per-student rate limit (default 30 a minute) is raised for the run, since each client
+submits far more often than a student may; everything else is as served.
+Targets (SPEC §10): p50 ≤ 30 ms, p99 ≤ 150 ms, ≥ 3× faster than the fresh-interpreter runner.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import asynccontextmanager, contextmanager
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+# ---- the baseline runner: a fresh interpreter per submission ---------------------------------
+
+FRESH_CHILD = r"""
+import numpy, sys, os, struct
+sys.path.insert(0, sys.argv[1])
+from server.grader.protocol import decode_value, encode_value, read_frame, write_frame, loads, dumps, to_tree, from_tree
+rfd, wfd = sys.stdin.fileno(), sys.stdout.fileno()
+ns = {"__name__": "submission"}
+exec(compile(read_frame(rfd, 1 << 20).decode(), "submission.py", "exec"), ns)
+write_frame(wfd, dumps({"ok": True}))
+while True:
+    try:
+        msg = loads(read_frame(rfd, 1 << 24))
+    except Exception:
+        break
+    try:
+        value = ns[msg["name"]](*from_tree(msg["args"]))
+        write_frame(wfd, dumps({"ok": True, "value": to_tree(value)}))
+    except Exception as e:
+        write_frame(wfd, dumps({"ok": False, "message": f"{type(e).__name__}: {e}"}))
+"""
+
+
+class FreshChild:
+    def __init__(self, proc):
+        self.proc = proc
+
+    def call(self, name, *args):
+        from server.grader import StudentCodeError
+        from server.grader.protocol import dumps, from_tree, loads, read_frame, to_tree, write_frame
+        write_frame(self.proc.stdin.fileno(), dumps({"name": name, "args": to_tree(list(args))}))
+        reply = loads(read_frame(self.proc.stdout.fileno(), 1 << 24, time.monotonic() + 5))
+        if not reply["ok"]:
+            raise StudentCodeError("exception", reply["message"])
+        return from_tree(reply["value"])
+
+
+class FreshProcessRunner:
+    """Looks like server.grader.Grader: a new interpreter (importing numpy) per session."""
+
+    def status(self):
+        return {"available": True, "layers": {}, "reason": None, "dev_mode": True}
+
+    def stop(self):
+        pass
+
+    @contextmanager
+    def session(self, code: str):
+        from server.grader.protocol import loads, read_frame, write_frame
+        proc = subprocess.Popen([sys.executable, "-c", FRESH_CHILD, str(ROOT)],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                env={"OPENBLAS_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+        try:
+            write_frame(proc.stdin.fileno(), code.encode())
+            loads(read_frame(proc.stdout.fileno(), 1 << 20, time.monotonic() + 10))
+            yield FreshChild(proc)
+        finally:
+            proc.kill()
+            proc.wait()
+
+
+class InProcessRunner(FreshProcessRunner):
+    """Diagnostic only (--runners inproc): student code exec'd in the server, no isolation —
+    what HTTP + storage + the hidden tests cost with no process boundary at all."""
+
+    @contextmanager
+    def session(self, code: str):
+        from tests.labs.fake_runner import FakeRunner
+        with FakeRunner().session(code) as child:
+            yield child
+
+
+# ---- the server (subprocess) -----------------------------------------------------------------
+
+def serve(port: int, data_dir: str, runner: str) -> None:
+    import uvicorn
+
+    from server.app import create_app
+    from server.settings import Settings
+
+    settings = Settings(data_dir=Path(data_dir), train_on_startup=False, viser=False,
+                        start_grader=(runner == "sandbox"), rate_limit_per_minute=1_000_000,
+                        instructor_token="bench-instructor")
+    app = create_app(settings)
+    if runner != "sandbox":
+        inner = app.router.lifespan_context
+
+        @asynccontextmanager
+        async def lifespan(a):
+            async with inner(a) as state:
+                a.state.grader = FreshProcessRunner() if runner == "fresh" else InProcessRunner()
+                yield state
+
+        app.router.lifespan_context = lifespan
+    uvicorn.run(app, host="127.0.0.1", port=port, log_level="warning", access_log=False)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(runner: str, data_dir: str) -> tuple[subprocess.Popen, str]:
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, __file__, "--serve", str(port), data_dir, runner],
+                            cwd=ROOT)
+    base = f"http://127.0.0.1:{port}"
+    import httpx
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            health = httpx.get(f"{base}/healthz", timeout=2).json()
+            if runner != "sandbox" or health["grader"].get("available"):
+                return proc, base
+            if health["grader"].get("reason") not in (None, "not started"):
+                raise SystemExit(f"grader unavailable: {health['grader']['reason']}")
+        except (httpx.HTTPError, ValueError):
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise SystemExit("server did not start")
+
+
+# ---- the clients -----------------------------------------------------------------------------
+
+async def run_clients(base: str, lab: str, code: str, clients: int, per_client: int,
+                      warmup: int = 2) -> dict:
+    import httpx
+    limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4)
+    async with httpx.AsyncClient(base_url=base, timeout=60, limits=limits) as http:
+        tokens = []
+        for i in range(clients):
+            r = await http.post("/api/students", json={"name": f"bench-{i}"})
+            tokens.append(r.json()["token"])
+        latencies: list[float] = []
+        server_times: list[float] = []
+        failures: dict[int, int] = {}
+
+        async def client(token: str) -> None:
+            headers = {"Authorization": f"Bearer {token}"}
+            for k in range(warmup + per_client):
+                t0 = time.perf_counter()
+                r = await http.post(f"/api/labs/{lab}/submissions", json={"code": code},
+                                    headers=headers)
+                dt = time.perf_counter() - t0
+                if r.status_code != 201 or r.json()["score"] != r.json()["max_score"]:
+                    failures[r.status_code] = failures.get(r.status_code, 0) + 1
+                    continue
+                if k >= warmup:
+                    latencies.append(dt)
+                    server_times.append(r.json()["execution_time"])
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(client(t) for t in tokens))
+        wall = time.perf_counter() - t0
+    latencies.sort()
+    server_times.sort()
+    pct = lambda xs, q: 1e3 * xs[min(len(xs) - 1, int(q * (len(xs) - 1)))] if xs else float("nan")
+    return {"n": len(latencies), "p50_ms": pct(latencies, 0.5), "p99_ms": pct(latencies, 0.99),
+            "grading_p50_ms": pct(server_times, 0.5), "per_s": len(latencies) / wall,
+            "failures": failures}
+
+
+def bench(runner: str, args, code: str, per_client: int) -> dict:
+    with tempfile.TemporaryDirectory(prefix=f"bench-grading-{runner}-") as data_dir:
+        proc, base = start_server(runner, data_dir)
+        try:
+            return asyncio.run(run_clients(base, args.lab, code, args.clients, per_client))
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--serve":
+        serve(int(sys.argv[2]), sys.argv[3], sys.argv[4])
+        return
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--clients", type=int, default=16)
+    p.add_argument("--per-client", type=int, default=40)
+    p.add_argument("--baseline-per-client", type=int, default=8)
+    p.add_argument("--lab", default="mean-vs-mode")
+    p.add_argument("--runners", default="sandbox,fresh",
+                   help="comma list of sandbox, fresh, inproc (inproc: diagnostic, no isolation)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON too")
+    args = p.parse_args()
+    code = (ROOT / "labs" / args.lab / "reference.py").read_text()
+    print(f"{os.cpu_count()} CPUs · lab {args.lab} · {args.clients} concurrent clients, "
+          f"closed loop, POST → 201 latency", flush=True)
+    rows = {}
+    names = {"sandbox": "zygote sandbox", "fresh": "fresh python per submission",
+             "inproc": "in-process (no isolation)"}
+    for runner in args.runners.split(","):
+        per = args.baseline_per_client if runner == "fresh" else args.per_client
+        r = bench(runner, args, code, per)
+        rows[runner] = r
+        print(f"  {names[runner]:30s} n={r['n']:4d}  p50 {r['p50_ms']:7.1f} ms  p99 {r['p99_ms']:7.1f} ms  "
+              f"{r['per_s']:6.1f} /s  (grading itself p50 {r['grading_p50_ms']:.1f} ms)"
+              + (f"  failures {r['failures']}" if r["failures"] else ""), flush=True)
+    if "sandbox" in rows and "fresh" in rows:
+        ratio = rows["fresh"]["p50_ms"] / rows["sandbox"]["p50_ms"]
+        tput = rows["sandbox"]["per_s"] / rows["fresh"]["per_s"]
+        s = rows["sandbox"]
+        rows["ratio_p50"], rows["ratio_throughput"] = ratio, tput
+        print(f"  ratio: p50 {ratio:.1f}× lower, throughput {tput:.1f}× higher with the zygote")
+        print(f"  SPEC §10: p50 ≤ 30 ms {'OK' if s['p50_ms'] <= 30 else 'MISSED'} · "
+              f"p99 ≤ 150 ms {'OK' if s['p99_ms'] <= 150 else 'MISSED'} · "
+              f"≥ 3× {'OK' if ratio >= 3 else 'MISSED'}")
+    print(f"  (load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
+    if args.json:
+        print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()
