@@ -1,0 +1,174 @@
+"""Chapter 2 — why DAgger beats the quadratic: the ε·H² and ε·H bounds, measured on the road.
+
+The theory curves are the two bounds with the same per-step error ε: behaviour cloning's
+cost grows like ε·H² (Ross & Bagnell 2010), DAgger's like ε·H (Ross, Gordon & Bagnell 2011).
+The measured points drive the chapter-0 ``road`` world with its own trained BC and DAgger
+policies (nothing is re-implemented here) and count the imitation cost of each episode: the
+steps at which the executed action differs from the expert's action in the state the car is
+in (slips included). Episodes run the full horizon (no crash ends them), so a lost car keeps
+paying: after its first slip BC errs at nearly every later step (≈ ε·H²/2 in all), while
+DAgger steers back and pays O(1) per slip (≈ ε·H).
+
+Streaming: the points are measured by the ``measure`` command (and ``evaluate``), one horizon
+at a time, each reported through ``progress(..., data={partial points})`` as soon as it is
+done; the live run sweeps the horizon cursor and drives a small fleet of cars so the running
+cost of both policies grows on screen next to the theory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import road
+from .base import Param, ProgressFn, Sim, defaults, no_progress, validate_params
+from .cache import code_version
+from .learn.bc import zero_one_loss
+
+
+@dataclass(frozen=True)
+class BoundsConfig:
+    """What ``bounds`` adds to the road's models (nothing trained) and how it measures."""
+    points: int = 6
+    """horizons measured, spaced geometrically from ``min_horizon`` to ``max_horizon``"""
+    min_horizon: int = 10
+    """the shortest measured horizon"""
+    live_cars: int = 64
+    """cars per policy in the live run's fleet"""
+
+
+CFG = BoundsConfig()
+
+
+def horizons(max_horizon: int, points: int = CFG.points, min_horizon: int = CFG.min_horizon) -> list[int]:
+    """Geometrically spaced whole horizons from ``min_horizon`` to ``max_horizon``."""
+    lo = min(min_horizon, max_horizon)
+    hs = np.rint(lo * (max_horizon / lo) ** (np.arange(points) / (points - 1)))
+    return [int(h) for h in np.unique(hs)]
+
+
+def imitation_cost(policy, epsilon: float, horizon: int, episodes: int,
+                   rng: np.random.Generator) -> tuple[float, float]:
+    """Mean and standard error of the per-episode 0–1 imitation cost over full-length drives."""
+    cost = road.rollout(policy, epsilon, episodes, horizon, rng, stop_on_crash=False)["cost"]
+    return float(cost.mean()), float(cost.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
+
+
+def loglog_slope(hs, costs, ses=None) -> float | None:
+    """Slope of log cost against log H by least squares, weighted by 1/σ(log cost) ≈ cost/se
+    when standard errors are given (the short horizons see few slips, so they are noisier).
+    Points with zero cost are skipped."""
+    h, c = np.asarray(hs, float), np.asarray(costs, float)
+    keep = c > 0
+    if keep.sum() < 2:
+        return None
+    w = None
+    if ses is not None:
+        se = np.maximum(np.asarray(ses, float)[keep], 1e-9)
+        w = c[keep] / se
+    return float(np.polyfit(np.log(h[keep]), np.log(c[keep]), 1, w=w)[0])
+
+
+class BoundsSim(Sim):
+    id = "bounds"
+    title = "BC's quadratic vs. DAgger's linear cost"
+    chapter = 2
+    params = {
+        "epsilon": Param("float", 0.05, min=0.001, max=0.2, label="Per-step error ε"),
+        "max_horizon": Param("int", 200, min=20, max=400, label="Max horizon H"),
+    }
+    commands = ("evaluate", "measure")
+    evaluate_args = {"episodes": Param("int", 1000, min=1, max=2000, label="episodes per horizon")}
+
+    @classmethod
+    def config(cls):
+        # the models are road's: its config and source are part of this cache key too
+        return (CFG, road.CFG, code_version(road.RoadSim))
+
+    @classmethod
+    def train(cls, progress: ProgressFn = no_progress) -> dict:
+        return road.train_policies(road.CFG, progress)
+
+    def __init__(self, models: dict):
+        super().__init__(models)
+        self.policies = road.load_policies(models)
+        self.reset(defaults(self.params), 0)
+
+    # ---- the live run: sweep H, drive a fleet of cars, accumulate their cost ----------------
+    def scene(self) -> dict:
+        return {"min_horizon": CFG.min_horizon, "points": CFG.points,
+                "live_cars": CFG.live_cars, "horizon_limit": self.params["max_horizon"].max}
+
+    def reset(self, params: dict, seed: int) -> dict:
+        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+        self.rng = np.random.default_rng(seed)
+        n = CFG.live_cars
+        # one fleet of 2n cars: the first n driven by BC, the rest by DAgger
+        self.E = np.zeros(2 * n, np.int64)
+        self.Psi = np.zeros(2 * n, np.int64)
+        self.cost = np.zeros(2 * n, np.int64)
+        self.h = 0
+        return self.state()
+
+    def set_params(self, params: dict) -> None:
+        self.p.update(validate_params(self.params, params))
+
+    def step(self) -> dict:
+        if self.done:
+            return self.state()
+        n2 = len(self.E)
+        s = np.full(n2, self.h, np.int64)
+        obs = road.observation_index(np.stack([self.E, self.Psi, s], axis=1))
+        chosen = np.where(np.arange(n2) < n2 // 2, self.policies["bc"].table[obs],
+                          self.policies["dagger"].table[obs])
+        u, shift = self.rng.random(n2), self.rng.integers(1, road.N_ACTIONS, n2)
+        executed = road.slip(chosen, self.p["epsilon"], u, shift)
+        self.cost += zero_one_loss(executed, road.EXPERT_TABLE_ARRAY[obs])
+        self.E, self.Psi, _ = road.advance(self.E, self.Psi, s, executed)
+        self.h += 1
+        return self.state()
+
+    def state(self) -> dict:
+        eps, h, half = self.p["epsilon"], self.h, len(self.cost) // 2
+        return {"h": h, "epsilon": eps, "max_horizon": self.p["max_horizon"],
+                "bc_bound": round(eps * h * h, 4), "dagger_bound": round(eps * h, 4),
+                "bc_cost": round(float(self.cost[:half].mean()), 4),
+                "dagger_cost": round(float(self.cost[half:].mean()), 4)}
+
+    @property
+    def done(self) -> bool:
+        return self.h >= self.p["max_horizon"]
+
+    def summary(self) -> dict:
+        st = self.state()
+        return {k: st[k] for k in ("h", "bc_cost", "dagger_cost", "bc_bound", "dagger_bound")}
+
+    # ---- measurement ------------------------------------------------------------------------
+    def command(self, name: str, args: dict, progress: ProgressFn = no_progress) -> dict:
+        if name == "measure":
+            # the sliders' values, unless the command names its own
+            given = self.evaluate_arguments(args)
+            merged = {**given, **{k: v for k, v in self.p.items() if k not in (args or {})}}
+            return self.evaluate(**merged, progress=progress, task="measure")
+        return super().command(name, args, progress)
+
+    def evaluate(self, *, progress: ProgressFn = no_progress, epsilon: float = 0.05,
+                 max_horizon: int = 200, episodes: int = 1000, seed: int = 0,
+                 task: str = "evaluate", **_) -> dict:
+        hs = horizons(max_horizon)
+        out = {"epsilon": epsilon, "max_horizon": max_horizon, "episodes": episodes,
+               "horizons": [], "bc_cost": [], "dagger_cost": [], "bc_se": [], "dagger_se": []}
+        for j, h in enumerate(hs):
+            for i, (name, policy) in enumerate(self.policies.items()):
+                mean, se = imitation_cost(policy, epsilon, h, episodes,
+                                          np.random.default_rng([seed, i, j]))
+                out[f"{name}_cost"].append(round(mean, 4))
+                out[f"{name}_se"].append(round(se, 4))
+            out["horizons"].append(h)
+            progress(task, j + 1, len(hs), data={"epsilon": epsilon, "horizons": list(out["horizons"]),
+                                                  "bc_cost": list(out["bc_cost"]),
+                                                  "dagger_cost": list(out["dagger_cost"])})
+        for name in self.policies:
+            slope = loglog_slope(out["horizons"], out[f"{name}_cost"], out[f"{name}_se"])
+            out[f"{name}_slope"] = None if slope is None else round(slope, 3)
+        return out
