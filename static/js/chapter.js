@@ -4,7 +4,6 @@
 import api, { ensureStudent, fetchJSON, me } from "./api.js";
 import { applyMarks } from "./progress.js";
 import { mountIdentity } from "./identity.js";
-import { mountSim } from "./simwidget.js";
 import { placeholder } from "./dom.js";
 import { mountQuiz } from "./quiz.js";
 
@@ -71,6 +70,8 @@ async function main() {
     quizEls.length ? listOrEmpty("/api/quizzes") : [],
     refreshMe(),
   ]);
+  // the widget framework loads only on pages that have a simulation
+  const { mountSim } = simEls.length ? await import("./simwidget.js") : {};
   for (const el of simEls) {
     const simId = el.dataset.sim;
     mountSim(el, { simId, info: sims.find((s) => s.id === simId) || null, hasModule: simModules.has(simId) });

@@ -12,7 +12,8 @@ export function mountIdentity(el, getMe) {
     if (!token() || !name) { el.replaceChildren(); return; }
     const edit = h("button", { type: "button", class: "link" }, "change");
     edit.addEventListener("click", () => renderForm(name));
-    el.replaceChildren(h("span", {}, ["Reading as ", h("span", { class: "identity-name" }, name)]), edit);
+    el.replaceChildren(h("span", {}, [h("span", { class: "identity-prefix" }, "Reading as "),
+                                  h("span", { class: "identity-name" }, name)]), edit);
   };
   const renderForm = (name) => {
     const input = h("input", { type: "text", value: name, "aria-label": "Your name", maxlength: "80" });

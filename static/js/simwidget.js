@@ -11,6 +11,7 @@ import { SimSocket, ConnState } from "./socket.js";
 import { clear, color } from "./draw.js";
 import { evaluateTables, tableElement, humanize } from "./evaltable.js";
 import { h, placeholder } from "./dom.js";
+import { buildControls } from "./controls.js";
 
 export { h, placeholder };
 
@@ -100,6 +101,7 @@ class SimWidget {
     this.visible = true;
     this.rafId = 0;
     this.pendingSet = {};
+    this.lastSent = {};      // param values the running episode already has
     this.setTimer = null;
     this.lastSetAt = 0;
     this.build();
@@ -188,74 +190,13 @@ class SimWidget {
     this.resize();
   }
 
-  /** Controls from the schema: sliders for numbers, segmented toggles for choices. */
+  /** Controls from the schema (controls.js); a change updates `ui.params` and is sent. */
   buildControls() {
     const { ui } = this;
-    this.controls.replaceChildren();
-    this.inputs = {};
-    for (const [name, p] of Object.entries(ui.schema)) {
-      const label = p.label || humanize(name);
-      const id = `sim-${ui.sim}-${name}`;
-      let control;
-      if ((p.type === "float" || p.type === "int") && p.min != null && p.max != null) {
-        const step = p.type === "int" ? 1 : niceStep((p.max - p.min) / 200);
-        const out = h("output", { class: "control-value", for: id });
-        const input = h("input", { type: "range", id, min: p.min, max: p.max, step, value: ui.params[name] });
-        input.addEventListener("input", () => {
-          const v = p.type === "int" ? parseInt(input.value, 10) : parseFloat(input.value);
-          ui.params[name] = v;
-          out.textContent = formatParam(v, step);
-          this.queueSet(name, v);
-        });
-        this.inputs[name] = { input, out, step };
-        control = h("div", { class: "control" }, [
-          h("label", { class: "control-label", for: id }, [h("span", {}, label), out]),
-          input,
-          p.help ? h("span", { class: "control-help" }, p.help) : null,
-        ]);
-      } else if (p.type === "choice") {
-        const group = h("div", { class: "segmented", role: "radiogroup", "aria-label": label });
-        const radios = (p.choices || []).map((c) => {
-          const r = h("input", { type: "radio", name: id, value: c });
-          r.addEventListener("change", () => {
-            if (!r.checked) return;
-            ui.params[name] = c;
-            this.queueSet(name, c, true);
-          });
-          group.appendChild(h("label", {}, [r, h("span", {}, humanize(c))]));
-          return r;
-        });
-        this.inputs[name] = { radios };
-        control = h("div", { class: "control" }, [
-          h("span", { class: "control-label" }, h("span", {}, label)), group,
-          p.help ? h("span", { class: "control-help" }, p.help) : null,
-        ]);
-      } else if (p.type === "bool") {
-        const input = h("input", { type: "checkbox", id });
-        input.addEventListener("change", () => {
-          ui.params[name] = input.checked;
-          this.queueSet(name, input.checked, true);
-        });
-        this.inputs[name] = { checkbox: input };
-        control = h("div", { class: "control" }, [
-          h("label", { class: "switch", for: id }, [input, label]),
-          p.help ? h("span", { class: "control-help" }, p.help) : null,
-        ]);
-      } else {
-        continue;  // an unbounded number has no slider; the sim's default stands
-      }
-      this.controls.appendChild(control);
-    }
-    this.syncControls();
-  }
-
-  syncControls() {
-    for (const [name, c] of Object.entries(this.inputs)) {
-      const v = this.ui.params[name];
-      if (c.input) { c.input.value = v; c.out.textContent = formatParam(v, c.step); }
-      if (c.radios) c.radios.forEach((r) => { r.checked = r.value === v; });
-      if (c.checkbox) c.checkbox.checked = !!v;
-    }
+    this.syncControls = buildControls(this.controls, ui.sim, ui.schema, ui.params, (name, value, now) => {
+      ui.params[name] = value;
+      this.queueSet(name, value, now);
+    });
   }
 
   // ---- user actions ------------------------------------------------------------------------
@@ -299,6 +240,7 @@ class SimWidget {
   startEpisode() {
     const { ui } = this;
     this.pendingSet = {};
+    this.lastSent = { ...ui.params };
     this.socket.reset({ ...ui.params });
     ui.phase = "idle";
     ui.summary = null;
@@ -357,9 +299,13 @@ class SimWidget {
   flushSet() {
     clearTimeout(this.setTimer);
     this.setTimer = null;
-    if (!Object.keys(this.pendingSet).length) return;
-    this.socket.set(this.pendingSet);
+    // skip values the server already has (a slider's `change` repeats its last `input`)
+    const changes = Object.fromEntries(Object.entries(this.pendingSet)
+      .filter(([k, v]) => this.lastSent[k] !== v));
     this.pendingSet = {};
+    if (!Object.keys(changes).length) return;
+    this.socket.set(changes);
+    Object.assign(this.lastSent, changes);
     this.lastSetAt = performance.now();
     this.dirty = true;
     this.schedule();
@@ -394,7 +340,8 @@ class SimWidget {
     ui.scene = m.scene || {};
     ui.training = null;
     if (!reconnect) {
-      ui.params = { ...m.params };
+      // keep anything the student moved while the models were training
+      ui.params = { ...m.params, ...this.pendingSet };
       this.buildControls();
     }
     this.socket.clearQueue();
@@ -535,7 +482,7 @@ class SimWidget {
         try { extra = this.module.status(this.view()) || ""; }
         catch (e) { console.error(`sim ${ui.sim}: status() failed`, e); }
       }
-      detail = extra || `step ${ui.step}`;
+      detail = extra || (ui.step ? `step ${ui.step}` : "");
     }
     if (this.statusEl.textContent !== text) this.statusEl.textContent = text;
     const d = detail ? ` · ${detail}` : "";
@@ -629,19 +576,6 @@ function progressBar(done, total, text) {
 }
 
 const pct = (done, total) => `${Math.round((100 * (done || 0)) / (total || 1))} %`;
-
-/** A round slider step near `raw`: 1, 2 or 5 times a power of ten. */
-function niceStep(raw) {
-  if (!(raw > 0)) return 0.01;
-  const mag = 10 ** Math.floor(Math.log10(raw));
-  return [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw);
-}
-
-function formatParam(v, step) {
-  if (typeof v !== "number") return String(v);
-  const decimals = Math.max(0, Math.min(6, -Math.floor(Math.log10(step || 1))));
-  return v.toFixed(decimals);
-}
 
 function describeArgs(args, schema) {
   const parts = Object.entries(args)

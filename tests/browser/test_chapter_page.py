@@ -49,15 +49,21 @@ def test_every_chapter_page_loads_without_console_errors(page, live_server, chap
     assert page.console_errors == []
 
 
-def test_a_chapter_page_transfers_at_most_300_kb(page, live_server):
+@pytest.mark.parametrize("chapter_id", range(10))
+def test_a_chapter_page_transfers_at_most_300_kb(browser, live_server, chapter_id):
+    """Cold cache: a new browser context per chapter, every response counted."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    pg = context.new_page()
     responses = []
-    page.on("response", responses.append)
-    page.goto(f"{live_server}/chapters/0", wait_until="networkidle")
-    _settled(page)
-    total = 0
-    for r in responses:
-        sizes = r.request.sizes()
-        total += sizes["responseBodySize"] + sizes["responseHeadersSize"]
+    pg.on("response", responses.append)
+    try:
+        pg.goto(f"{live_server}/chapters/{chapter_id}", wait_until="networkidle")
+        _settled(pg)
+        pg.wait_for_load_state("networkidle")
+        total = sum(r.request.sizes()["responseBodySize"] + r.request.sizes()["responseHeadersSize"]
+                    for r in responses)
+    finally:
+        context.close()
     assert 0 < total <= PAGE_BUDGET_BYTES, f"{total} bytes over {len(responses)} responses"
 
 
