@@ -163,7 +163,10 @@ def _serve(applied: dict, errors: dict, limits: dict) -> None:
         def call():
             value = fn(*args, **kwargs)
             try:
-                tree = protocol.to_tree(value)
+                tree = protocol.to_tree(value, max_items=out_cap // 2)
+            except protocol.FrameTooLarge:
+                return fail("output_too_large", message=f"The value returned by {name}() is larger than "
+                                                        f"{out_cap} bytes.")
             except (protocol.ProtocolError, RecursionError) as e:
                 return fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}")
             return {"ok": True, "value": tree, "stdout": stdout.take(reply_stdout), "cpu": time.process_time()}

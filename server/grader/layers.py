@@ -169,8 +169,13 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
     errors: dict[str, str] = {}
 
     timings: dict[str, float] = {}
+    skip = set(limits.get("skip_layers") or ())  # tests only: simulate a host without a layer
 
     def step(name, fn):
+        if name in skip:
+            layers[name] = False
+            errors[name] = "skipped (test switch)"
+            return
         t0 = time.perf_counter()
         try:
             fn()

@@ -49,16 +49,28 @@ class FrameTooLarge(ProtocolError):
 
 # ---------------------------------------------------------------- values <-> JSON trees
 
-def to_tree(value: Any, depth: int = 0) -> Any:
-    """Turn a Python/numpy value into a JSON-ready tree (raises ProtocolError)."""
+def to_tree(value: Any, depth: int = 0, max_items: int | None = None) -> Any:
+    """Turn a Python/numpy value into a JSON-ready tree (raises ProtocolError).
+
+    ``max_items`` rejects a container or array with more elements than that before any work
+    (every JSON element costs at least two bytes, so the child passes half its byte cap).
+    """
     if depth > MAX_DEPTH:
         raise ProtocolError(f"the value is nested more than {MAX_DEPTH} levels deep")
-    if value is None or isinstance(value, (bool, str)):
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, str):
+        if max_items is not None and len(value) > 2 * max_items:
+            raise FrameTooLarge(len(value), 2 * max_items)
         return value
     if isinstance(value, int):
         return int(value)
     if isinstance(value, float):
         return float(value)
+    if isinstance(value, (list, tuple, dict, np.ndarray)) and max_items is not None:
+        n = value.size if isinstance(value, np.ndarray) else len(value)
+        if n > max_items:
+            raise FrameTooLarge(2 * n, 2 * max_items)
     if isinstance(value, np.ndarray):
         return _array_tree(value)
     if isinstance(value, np.generic):
@@ -66,9 +78,9 @@ def to_tree(value: Any, depth: int = 0) -> Any:
             return value.item()
         raise ProtocolError(f"numpy scalars of type {type(value).__name__} are not supported")
     if isinstance(value, tuple):
-        return {"__tuple__": [to_tree(v, depth + 1) for v in value]}
+        return {"__tuple__": [to_tree(v, depth + 1, max_items) for v in value]}
     if isinstance(value, list):
-        return [to_tree(v, depth + 1) for v in value]
+        return [to_tree(v, depth + 1, max_items) for v in value]
     if isinstance(value, dict):
         out = {}
         for k, v in value.items():
@@ -76,7 +88,7 @@ def to_tree(value: Any, depth: int = 0) -> Any:
                 raise ProtocolError("dictionary keys must be strings")
             if k in _MARKERS:
                 raise ProtocolError(f"the key {k!r} is reserved")
-            out[k] = to_tree(v, depth + 1)
+            out[k] = to_tree(v, depth + 1, max_items)
         return out
     raise ProtocolError(f"values of type {type(value).__name__} cannot be returned")
 

@@ -33,8 +33,10 @@ KINDS = ("syntax", "exception", "missing_function", "timeout", "memory", "output
 CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "fsroot", "uid", "userns", "caps", "rlimits",
                 "pdeathsig", "dumpable", "no_new_privs", "landlock", "seccomp")
 
-# Without these the grader refuses to run student code (unless dev_mode).
-REQUIRED_LAYERS = ("fds", "setsid", "uid", "fsroot", "rlimits", "no_new_privs", "landlock", "seccomp",
+# Without these the grader refuses to run student code (unless dev_mode). The namespaces and
+# the empty root are defence in depth: a container may forbid them, and uid + rlimits +
+# Landlock + seccomp still contain everything (Landlock alone already denies every file).
+REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock", "seccomp",
                    "zygote_single_thread")
 
 
@@ -77,7 +79,7 @@ class _Forked(NamedTuple):
 class _Zygote:
     """The parent's end of the control socket, with one reader thread."""
 
-    def __init__(self, limits: Limits):
+    def __init__(self, limits: Limits, skip_layers: tuple[str, ...] = ()):
         self.limits = limits
         parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         package_dir = str(Path(__file__).resolve().parent)
@@ -87,7 +89,7 @@ class _Zygote:
 
         self.proc = subprocess.Popen(
             [sys.executable, "-I", "-c", BOOT, package_dir, str(child_sock.fileno()),
-             json.dumps(dataclasses.asdict(limits))],
+             json.dumps({**dataclasses.asdict(limits), "skip_layers": list(skip_layers)})],
             pass_fds=[child_sock.fileno()], env=env, cwd="/", stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL, start_new_session=True,
         )
@@ -288,6 +290,8 @@ class Session:
         """Call the student's function ``name``; returns the decoded value or raises StudentCodeError."""
         if self._dead is not None:
             raise self._dead
+        if self._forked is None:
+            raise RuntimeError("use the session as a context manager: with grader.session(code) as child")
         if name not in self.functions:
             raise StudentCodeError("missing_function", f"Your code does not define a function named {name!r}.")
         self._send({"op": "call", "name": name, "args": protocol.to_tree(list(args)),
@@ -361,8 +365,17 @@ class Session:
         raise error
 
     def _classify_exit(self) -> StudentCodeError:
+        """The result pipe closed: find out from the zygote how the child ended."""
         slot = self._forked.exit
-        slot.event.wait(1.0)
+        we_killed = False
+        if not slot.event.wait(0.2):
+            # alive but its pipe is closed (or the notice is slow): end it ourselves
+            we_killed = True
+            try:
+                signal.pidfd_send_signal(self._forked.pidfd, signal.SIGKILL)
+            except OSError:
+                we_killed = False
+            slot.event.wait(3.0)
         status, cpu = slot.status, slot.cpu or 0.0
         self._cpu = max(self._cpu, cpu)
         limit = self._limits.cpu_seconds
@@ -370,11 +383,18 @@ class Session:
             return StudentCodeError("crashed", "Your code stopped the grader process.")
         if os.WIFSIGNALED(status):
             sig = os.WTERMSIG(status)
-            if sig in (signal.SIGKILL, signal.SIGXCPU) and cpu >= limit - 0.05:
+            # RLIMIT_CPU has soft = hard, so the kernel sends SIGKILL; the rusage it reports
+            # can be a few ticks short of the limit
+            if sig in (signal.SIGKILL, signal.SIGXCPU) and cpu >= 0.8 * limit:
                 return StudentCodeError("timeout", f"Your code used more than {limit} s of CPU time.")
-            name = signal.Signals(sig).name if sig in signal.Signals._value2member_map_ else str(sig)
+            if sig == signal.SIGKILL and we_killed:
+                return StudentCodeError("crashed", "Your code closed the grader's result pipe.")
             if sig == signal.SIGSYS:
                 return StudentCodeError("crashed", "Your code made a forbidden system call and was stopped.")
+            try:
+                name = signal.Signals(sig).name
+            except ValueError:
+                name = f"signal {sig}"
             return StudentCodeError("crashed", f"Your code's process was killed by {name}.")
         code = os.WEXITSTATUS(status)
         return StudentCodeError("crashed", f"Your code ended its process (exit status {code}) before returning.")
@@ -383,9 +403,16 @@ class Session:
 class Grader:
     """Owns the zygote. Thread-safe: many sessions may run at once."""
 
-    def __init__(self, limits: Limits | None = None, dev_mode: bool = False):
+    def __init__(self, limits: Limits | None = None, dev_mode: bool = False, *,
+                 _test_skip_layers: tuple[str, ...] = ()):
         self.limits = limits or Limits()
         self.dev_mode = dev_mode
+        # Tests only: make the child skip some layers, to prove that the grader then fails
+        # closed (or, for optional layers, falls back). Never set by the app.
+        self._skip_layers = tuple(_test_skip_layers)
+        if self._skip_layers:
+            log.warning("grader started with layers switched off for a test: %s", ", ".join(self._skip_layers))
+        self._restart_lock = threading.Lock()
         self._lock = threading.Lock()
         self._zygote: _Zygote | None = None
         self._layers: dict[str, bool] = {}
@@ -403,7 +430,7 @@ class Grader:
         with self._lock:
             self._stop_locked()
             try:
-                self._zygote = _Zygote(self.limits)
+                self._zygote = _Zygote(self.limits, self._skip_layers)
                 self._available = True  # provisional, so that the self-test can run sessions
                 self._reason = None
                 report = selftest.run(self)
@@ -465,12 +492,16 @@ class Grader:
         zygote = self._zygote
         if not self._available or zygote is None or zygote.alive():
             return
-        now = time.monotonic()
-        if now - self._last_restart < 1.0:
-            return
-        self._last_restart = now
-        log.warning("grader zygote died (%s); restarting", zygote.death_reason)
-        self.start()
+        if not self._restart_lock.acquire(blocking=False):
+            return  # another thread is restarting it
+        try:
+            if self._zygote is not zygote or time.monotonic() - self._last_restart < 1.0:
+                return
+            self._last_restart = time.monotonic()
+            log.warning("grader zygote died (%s); restarting", zygote.death_reason)
+            self.start()
+        finally:
+            self._restart_lock.release()
 
     def _zygote_fork(self) -> _Forked:
         zygote = self._zygote

@@ -22,7 +22,7 @@ def grader():
 @pytest.fixture(scope="session")
 def quick_grader():
     """Short limits, for the cases that must run into the CPU or wall clock."""
-    g = Grader(limits=Limits(cpu_seconds=1, wall_seconds=1.5), dev_mode=False)
+    g = Grader(limits=Limits(cpu_seconds=1, wall_seconds=1.0), dev_mode=False)
     g.start()
     assert g.available, g.status()
     yield g

@@ -327,7 +327,7 @@ def test_sleep_hits_the_wall_clock(quick_grader):
     t0 = time.monotonic()
     e = error_of(quick_grader, "import time\ndef f():\n    time.sleep(1e6)\n")
     assert e.kind == "timeout" and "wall" in e.message
-    assert time.monotonic() - t0 < 3
+    assert time.monotonic() - t0 < 2.5
 
 
 def test_sigterm_ignored_sleep_still_killed(quick_grader):
@@ -534,11 +534,15 @@ def test_monkeypatching_does_not_leak_to_the_next_submission(grader):
 
 # ------------------------------------------------------------------ output
 
-def test_huge_return_is_output_too_large(grader, quick_grader):
+def test_huge_return_is_output_too_large(grader):
     e = refused(grader, "def f():\n    return list(range(10**6))\n")
     assert e.kind == "output_too_large"
-    e = error_of(quick_grader, "def f():\n    return list(range(10**7))\n")
-    assert e.kind in ("output_too_large", "memory", "timeout")
+    e = refused(grader, "def f():\n    return list(range(10**7))\n")
+    assert e.kind in ("output_too_large", "memory")
+    e = refused(grader, "import numpy as np\ndef f():\n    return np.zeros(10**7)\n")
+    assert e.kind == "output_too_large"
+    e = refused(grader, "def f():\n    return 'x' * (4 << 20)\n")
+    assert e.kind == "output_too_large"
 
 
 def test_printing_2_gib_is_output_too_large_and_server_flat(grader):
@@ -671,3 +675,28 @@ def test_attack_storm_does_not_disturb_concurrent_honest_grades(quick_grader):
         assert all(h.result() for h in honest)
         assert all(a.result() for a in attacks)
     assert quick_grader.available
+
+
+def test_cpu_rlimit_kills_even_with_sigxcpu_ignored():
+    # a wall clock long enough that only RLIMIT_CPU (soft = hard -> SIGKILL) can end it
+    from server.grader import Grader, Limits
+
+    g = Grader(limits=Limits(cpu_seconds=1, wall_seconds=30))
+    g.start()
+    try:
+        e = error_of(g, code("""
+            import signal
+            signal.signal(signal.SIGXCPU, signal.SIG_IGN)
+            def f():
+                while True:
+                    pass
+        """))
+        assert e.kind == "timeout" and "CPU" in e.message
+    finally:
+        g.stop()
+
+
+def test_closing_the_result_pipe_and_sleeping_is_contained(grader):
+    t0 = time.monotonic()
+    e = refused(grader, "import os, time\ndef f():\n    os.close(4)\n    time.sleep(100)\n")
+    assert e.kind == "crashed" and time.monotonic() - t0 < 4
