@@ -332,7 +332,7 @@ class WindSim(Sim):
         self.p = dict(params)
         noise = make_noise(np.random.default_rng(seed), 1, self.cfg)
         self.world = World({k: np.repeat(a, 2, axis=0) for k, a in noise.items()}, self.cfg)
-        self.estimate = 0.0
+        self.estimate = float(self.students[self.p["student"]].estimate(self.world.history[:1])[0])
         self.err: list[tuple[float, float]] = []
         return self.state()
 
