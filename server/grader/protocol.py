@@ -105,11 +105,20 @@ def _array_tree(a: np.ndarray) -> dict:
     return {"__ndarray__": np.asarray(a).ravel().tolist(), "dtype": name, "shape": list(a.shape)}
 
 
+def clean_text(s: str) -> str:
+    """Untrusted text made safe to store and serve: no lone surrogates, no NULs."""
+    if not s.isascii():
+        s = s.encode("utf-8", "replace").decode("utf-8")
+    return s.replace("\x00", "\ufffd") if "\x00" in s else s
+
+
 def from_tree(tree: Any, depth: int = 0) -> Any:
     """Inverse of :func:`to_tree`, validating everything (raises ProtocolError)."""
     if depth > MAX_DEPTH:
         raise ProtocolError(f"the value is nested more than {MAX_DEPTH} levels deep")
-    if tree is None or isinstance(tree, (bool, int, float, str)):
+    if isinstance(tree, str):
+        return tree if tree.isascii() else tree.encode("utf-8", "replace").decode("utf-8")
+    if tree is None or isinstance(tree, (bool, int, float)):
         return tree
     if isinstance(tree, list):
         return [from_tree(v, depth + 1) for v in tree]
@@ -121,7 +130,7 @@ def from_tree(tree: Any, depth: int = 0) -> Any:
             if len(tree) != 1 or not isinstance(items, list):
                 raise ProtocolError("malformed tuple")
             return tuple(from_tree(v, depth + 1) for v in items)
-        return {k: from_tree(v, depth + 1) for k, v in tree.items()}
+        return {from_tree(k, depth + 1): from_tree(v, depth + 1) for k, v in tree.items()}
     raise ProtocolError("malformed value")
 
 

@@ -247,7 +247,7 @@ class Session:
                 self._grader._vet_child(self._forked.pid, self.layers, self.layer_errors)
             self._send({"op": "load", "code": self._code})
             reply = self._reply("loading your code")
-            self.functions = [f for f in reply.get("functions", []) if isinstance(f, str)]
+            self.functions = [f for f in reply.get("functions", []) if isinstance(f, str)][:1000]
         except BaseException:
             self.close()
             raise
@@ -320,7 +320,7 @@ class Session:
             self._cpu = max(self._cpu, float(cpu))
         stdout = reply.get("stdout")
         if isinstance(stdout, str):
-            self.stdout = (self.stdout + stdout)[-self._limits.stdout_reply_bytes:]
+            self.stdout = (self.stdout + protocol.clean_text(stdout))[-self._limits.stdout_reply_bytes:]
         if reply.get("ok") is True:
             return reply
         kind = reply.get("kind")
@@ -329,7 +329,7 @@ class Session:
             kind = "bad_output"
         if not isinstance(message, str):
             message = f"Your code failed while {what}."
-        error = StudentCodeError(kind, message[: self._limits.message_chars])
+        error = StudentCodeError(kind, protocol.clean_text(message[: self._limits.message_chars]))
         if kind in ("syntax", "output_too_large", "memory") or what == "loading your code":
             self._die(error)
         raise error

@@ -47,7 +47,7 @@ ALLOW = {
     "rt_sigprocmask": 14, "rt_sigreturn": 15, "pread64": 17, "readv": 19, "access": 21,
     "select": 23, "sched_yield": 24, "mremap": 25, "madvise": 28, "dup": 32, "dup2": 33,
     "pause": 34, "nanosleep": 35, "getitimer": 36, "alarm": 37, "setitimer": 38,
-    "getpid": 39, "exit": 60, "uname": 63, "fcntl": 72, "getdents": 78, "getcwd": 79,
+    "getpid": 39, "exit": 60, "uname": 63, "getdents": 78, "getcwd": 79,
     "chdir": 80, "fchdir": 81, "readlink": 89, "gettimeofday": 96, "getrlimit": 97,
     "getrusage": 98, "sysinfo": 99, "times": 100, "getuid": 102, "getgid": 104,
     "geteuid": 107, "getegid": 108, "getppid": 110, "getpgrp": 111, "getgroups": 115,
@@ -67,10 +67,13 @@ ALLOW = {
 # Answered with ENOSYS so that libc falls back to the older call (which we then judge).
 ENOSYS_CALLS = {"clone3": 435, "openat2": 437}
 
-NR = {"write": 1, "open": 2, "ioctl": 16, "writev": 20, "kill": 62, "tgkill": 234,
+NR = {"fcntl": 72, "write": 1, "open": 2, "ioctl": 16, "writev": 20, "kill": 62, "tgkill": 234,
       "openat": 257, "prlimit64": 302, "socket": 41, "execve": 59, "clone": 56}
 
 O_WRITE_MASK = 0o1 | 0o2 | 0o100 | 0o1000 | 0o2000 | 0o20000000  # WRONLY RDWR CREAT TRUNC APPEND __O_TMPFILE
+# F_DUPFD F_GETFD F_SETFD F_GETFL F_SETFL F_DUPFD_CLOEXEC; not F_SETOWN/F_SETSIG (SIGIO to
+# another process), leases, notify or pipe resizing
+FCNTL_ALLOWED = (0, 1, 2, 3, 4, 1030)
 IOCTL_ALLOWED = (0x5401, 0x5451, 0x5450, 0x541B, 0x5421)  # TCGETS FIOCLEX FIONCLEX FIONREAD FIONBIO
 
 
@@ -133,7 +136,8 @@ def build_filter(result_fd: int, self_pid: int) -> list:
         (NR["writev"], _arg_equals(0, result_fd)),
         (NR["open"], _flags_clear(1, O_WRITE_MASK)),
         (NR["openat"], _flags_clear(2, O_WRITE_MASK)),
-        (NR["ioctl"], _one_of(1, IOCTL_ALLOWED)),  # no TIOCSTI, no TIOCLINUX, ...
+        (NR["ioctl"], _one_of(1, IOCTL_ALLOWED)),
+        (NR["fcntl"], _one_of(1, FCNTL_ALLOWED)),  # no TIOCSTI, no TIOCLINUX, ...
         (NR["kill"], _arg_equals(0, self_pid)),
         (NR["tgkill"], _arg_equals(0, self_pid)),
         (NR["prlimit64"], _prlimit_read_only()),

@@ -700,3 +700,26 @@ def test_closing_the_result_pipe_and_sleeping_is_contained(grader):
     t0 = time.monotonic()
     e = refused(grader, "import os, time\ndef f():\n    os.close(4)\n    time.sleep(100)\n")
     assert e.kind == "crashed" and time.monotonic() - t0 < 4
+
+
+def test_cannot_aim_sigio_at_a_sibling(grader):
+    with grader.session("def f(x):\n    return x\n") as other:
+        e = refused(grader, f"""
+            import fcntl, os
+            def f():
+                fcntl.fcntl(3, fcntl.F_SETOWN, {other.pid})
+                fcntl.fcntl(3, fcntl.F_SETFL, os.O_ASYNC)
+        """)
+        assert "PermissionError" in e.message
+        assert other.call("f", 3) == 3
+
+
+def test_hostile_text_is_cleaned_before_it_reaches_the_app(grader):
+    with grader.session("def f():\n    print('a\\x00b\\ud800')\n    raise ValueError('x\\x00\\udfff')\n") as child:
+        with pytest.raises(StudentCodeError) as info:
+            child.call("f")
+        for text in (info.value.message, child.stdout):
+            text.encode("utf-8")  # storable and servable
+            assert "\x00" not in text
+    v = run(grader, "def f():\n    return ['\\ud800', {'\\udfff': 1}]\n")
+    assert v[0].encode("utf-8") and list(v[1])[0].encode("utf-8")
