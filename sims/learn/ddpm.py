@@ -215,22 +215,20 @@ class NumpyEpsNet:
         self.Ws = [w.T.copy() for w in ws[0::2]]   # (d_in, d_out) so h @ W
         self.bs = ws[1::2]
         self.d, self.c, self.T = int(weights["d"]), int(weights["c"]), int(weights["T"])
-        self.emb = timestep_embedding(np.arange(self.T), int(weights["t_dim"]))  # (T, t_dim)
+        t_dim = int(weights["t_dim"])
+        # the first layer splits by input block: [x | emb(t) | cond]; emb(t)·W + b is tabulated
+        W0 = self.Ws[0]
+        self.W_x, self.W_c = W0[:self.d], W0[self.d + t_dim:]
+        self.first_bias = timestep_embedding(np.arange(self.T), t_dim) @ W0[self.d:self.d + t_dim] \
+            + self.bs[0]                                                       # (T, hidden)
 
     def __call__(self, x: np.ndarray, t, cond: np.ndarray | None = None) -> np.ndarray:
         """x (n, d); t int or (n,); cond (n, c), (c,) or None → ε̂ (n, d)."""
-        x = np.asarray(x, dtype=np.float64)
-        n = len(x)
-        e = self.emb[np.broadcast_to(np.asarray(t), (n,))]
-        parts = [x, e]
+        h = np.asarray(x, dtype=np.float64) @ self.W_x + self.first_bias[t]
         if self.c:
-            parts.append(np.broadcast_to(np.asarray(cond, dtype=np.float64), (n, self.c)))
-        h = np.concatenate(parts, axis=1)
-        last = len(self.Ws) - 1
-        for i, (W, b) in enumerate(zip(self.Ws, self.bs)):
-            h = h @ W + b
-            if i < last:
-                h = h / (1.0 + np.exp(-h))        # SiLU
+            h = h + np.asarray(cond, dtype=np.float64) @ self.W_c
+        for W, b in zip(self.Ws[1:], self.bs[1:]):
+            h = (h / (1.0 + np.exp(-h))) @ W + b   # SiLU, then the next layer
         return h
 
 

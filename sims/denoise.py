@@ -1,0 +1,260 @@
+"""Chapter 7 — denoising into a mode: a DDPM over a two-peaked demonstrated action.
+
+The scene is a single decision (the car at the rock, say): half the demonstrators steer
+left, half steer right, so the demonstrated steering has two narrow peaks at ±18° (±0.6 once
+normalised by the 30° steering range into [−1, 1], where DDPM clips x̂₀). Two models are
+trained on the same demos:
+
+* a diffusion model: ε-prediction with the cosine schedule (T = 100, ``sims/learn/ddpm.py``);
+  sampling starts each candidate from pure noise and denoises it step by step (DDPM's
+  ancestral sampler, or deterministic DDIM in fewer steps);
+* a mean-regression policy: a small MLP fitted by MSE to the same (observation, action)
+  pairs. The observation is the scene, identical for every demo, so MSE can only learn the
+  demos' average — the blue line, between the peaks, where no demonstrator ever steered.
+
+Live: every episode drops ``count`` candidates at x_T ~ N(0, 1) and streams one frame per
+reverse step until they have landed; after a short pause the next batch drops (``sample``
+drops one at once). Nothing here knows where the peaks are except the demo generator and
+the metrics.
+
+Metrics (``evaluate``): *near mode* = within 0.2 of a demonstrated peak (|a ∓ 0.6| < 0.2);
+*valley* = |a| < 0.2, the dead zone around the mean between the peaks; left / right = the
+share of samples below / above 0.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .base import (CommandError, Param, ParamError, ProgressFn, Sim, defaults, no_progress,
+                   validate_params)
+from .learn import ddpm
+from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
+
+HOLD_FRAMES = 20                 # frames a landed batch rests before the next one drops
+DEFAULT_STEPS = {"ddpm": 100, "ddim": 10}
+NEAR = 0.2                       # "near a mode": within this of a demonstrated peak
+VALLEY = 0.2                     # "in the valley": |a| below this (around the mean, 0)
+
+
+@dataclass(frozen=True)
+class DenoiseConfig:
+    """The demonstrations and the training recipe (its repr keys the model cache)."""
+    n_demos: int = 2000
+    """demonstrated actions (one decision each)"""
+    max_steer_deg: float = 30.0
+    """steering range: actions are normalised by it into [−1, 1]"""
+    mode_deg: float = 18.0
+    """the two demonstrators steer −mode / +mode degrees (±0.6 normalised)"""
+    spread_deg: float = 1.5
+    """each demonstrator's jitter (σ, degrees; 0.05 normalised)"""
+    T: int = 100
+    """diffusion training steps"""
+    net: ddpm.EpsNetConfig = field(default_factory=lambda: ddpm.EpsNetConfig(
+        hidden=64, layers=3, iters=2500, batch_size=512, lr=3e-3, seed=0))
+    """the ε-network and its training"""
+    mse_epochs: int = 40
+    """epochs of the mean-regression fit"""
+    kde_bandwidth: float = 0.03
+    """smoothing of the drawn demo density (normalised units)"""
+    seed: int = 0
+
+
+CFG = DenoiseConfig()
+
+
+# ---- the demonstrations ---------------------------------------------------------------------
+
+def demo_actions(cfg: DenoiseConfig, rng: np.random.Generator) -> np.ndarray:
+    """(N,) normalised steering: each demo comes from the left or the right demonstrator."""
+    side = np.where(rng.random(cfg.n_demos) < 0.5, -1.0, 1.0)
+    deg = side * cfg.mode_deg + cfg.spread_deg * rng.standard_normal(cfg.n_demos)
+    return np.clip(deg / cfg.max_steer_deg, -1.0, 1.0)
+
+
+def modes(cfg: DenoiseConfig = CFG) -> tuple[float, float]:
+    m = cfg.mode_deg / cfg.max_steer_deg
+    return -m, m
+
+
+def kde(samples: np.ndarray, grid: np.ndarray, bandwidth: float) -> np.ndarray:
+    """Gaussian kernel density estimate of 1-D samples on a grid (integrates to ~1)."""
+    z = (grid[:, None] - samples[None, :]) / bandwidth
+    return np.exp(-0.5 * z * z).sum(axis=1) / (len(samples) * bandwidth * np.sqrt(2 * np.pi))
+
+
+def landing_counts(a: np.ndarray, cfg: DenoiseConfig = CFG) -> dict:
+    """How many final actions a (n,) are near a mode, in the valley, left, right."""
+    lo, hi = modes(cfg)
+    near = np.minimum(np.abs(a - lo), np.abs(a - hi)) < NEAR
+    return {"near_mode": int(near.sum()), "valley": int((np.abs(a) < VALLEY).sum()),
+            "left": int((a < 0).sum()), "right": int((a > 0).sum())}
+
+
+def landing_stats(a: np.ndarray, cfg: DenoiseConfig = CFG) -> dict:
+    """The same as shares: {near_mode_fraction, valley_fraction, left_fraction, right_fraction}."""
+    return {f"{k}_fraction": round(v / len(a), 4) for k, v in landing_counts(a, cfg).items()}
+
+
+# ---- training -------------------------------------------------------------------------------
+
+def train_models(cfg: DenoiseConfig = CFG, progress: ProgressFn = no_progress) -> dict:
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    a = demo_actions(cfg, rng)                                   # (N,)
+    schedule = ddpm.Schedule(cfg.T)
+    total = cfg.net.iters + cfg.mse_epochs
+    eps_net = ddpm.train_eps_net(a[:, None], None, cfg.net, schedule,
+                                 progress=lambda i, n: progress("train denoiser", i, total))
+    # mean regression: observation (the scene, the same for every demo) → action, by MSE
+    obs = np.ones((len(a), 1))
+    reg = mlp(1, 1, hidden=8, layers=1, seed=cfg.seed)
+    fit(reg, obs, a[:, None], FitConfig(epochs=cfg.mse_epochs, lr=1e-2, seed=cfg.seed),
+        on_epoch=lambda e, n: progress("train denoiser", cfg.net.iters + e, total))
+    grid = np.linspace(-1, 1, 161)
+    return {"eps_net": eps_net, "mse": to_weights(reg),
+            "demo_mean": float(a.mean()),
+            "density": [round(float(v), 4) for v in kde(a, grid, cfg.kde_bandwidth)],
+            "grid": [round(float(v), 4) for v in grid],
+            "train_seconds": round(time.perf_counter() - t0, 2)}
+
+
+# ---- the sim --------------------------------------------------------------------------------
+
+class DenoiseSim(Sim):
+    id = "denoise"
+    title = "Denoising into a mode"
+    chapter = 7
+    params = {
+        "sampler": Param("choice", "ddpm", choices=ddpm.SAMPLERS, label="Sampler",
+                         help="DDPM adds fresh noise each step; DDIM is deterministic"),
+        "steps": Param("int", 100, min=2, max=100, label="Denoising steps",
+                       help="DDPM was trained with 100; DDIM does well with about 10"),
+        "count": Param("int", 24, min=1, max=64, label="Candidates per sample"),
+    }
+    commands = ("evaluate", "sample")
+    state_commands = ("sample",)
+    evaluate_args = {"samples": Param("int", 1000, min=10, max=20000, label="samples")}
+
+    @classmethod
+    def config(cls) -> DenoiseConfig:
+        return CFG
+
+    @classmethod
+    def train(cls, progress: ProgressFn = no_progress) -> dict:
+        return train_models(CFG, progress)
+
+    def __init__(self, models: dict):
+        super().__init__(models)
+        self.cfg = CFG
+        self.schedule = ddpm.Schedule(CFG.T)
+        self.net = ddpm.NumpyEpsNet(models["eps_net"])
+        self.mean_action = float(NumpyMLP(models["mse"])(np.ones((1, 1)))[0, 0])
+        self.reset(defaults(self.params), 0)
+
+    def scene(self) -> dict:
+        lo, hi = modes(self.cfg)
+        return {
+            "grid": self.models["grid"], "density": self.models["density"],
+            "mean_action": round(self.mean_action, 4),
+            "mean_action_note": "an MLP fitted by MSE to the demos (it learns their mean)",
+            "demo_mean": round(float(self.models["demo_mean"]), 4),
+            "modes": [round(lo, 4), round(hi, 4)], "near": NEAR, "valley": VALLEY,
+            "max_steer_deg": self.cfg.max_steer_deg, "T": self.cfg.T,
+        }
+
+    # -- episode --
+    def reset(self, params: dict, seed: int) -> dict:
+        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+        self.rng = np.random.default_rng(seed)
+        self.batch = 0
+        self.tally = {"left": 0, "right": 0, "valley": 0, "near_mode": 0, "total": 0}
+        self._drop()
+        return self.state()
+
+    def set_params(self, params: dict) -> None:
+        """Sampler, steps and count apply from the next batch (a batch keeps its timesteps)."""
+        self.p.update(validate_params(self.params, params))
+
+    def _drop(self) -> None:
+        """A fresh batch of candidates at pure noise, with the current params."""
+        self.batch += 1
+        self.sampler = self.p["sampler"]
+        self.timesteps = self.schedule.set_timesteps(self.p["steps"])
+        self.x = self.rng.standard_normal((self.p["count"], 1))   # (count, 1) x_T
+        self.k = 0               # reverse steps taken in this batch
+        self.hold = 0
+
+    @property
+    def landed(self) -> bool:
+        return self.k >= len(self.timesteps)
+
+    def step(self) -> dict:
+        if self.landed:
+            self.hold += 1
+            if self.hold >= HOLD_FRAMES:
+                self._drop()
+            return self.state()
+        t = int(self.timesteps[self.k])
+        prev_t = int(self.timesteps[self.k + 1]) if self.k + 1 < len(self.timesteps) else -1
+        self.x = ddpm.denoise_step(self.net, self.schedule, self.x, t, prev_t, None,
+                                   self.sampler, self.rng)
+        self.k += 1
+        if self.landed:
+            for key, v in landing_counts(self.x[:, 0], self.cfg).items():
+                self.tally[key] += v
+            self.tally["total"] += len(self.x)
+        return self.state()
+
+    def state(self) -> dict:
+        t = int(self.timesteps[self.k]) if not self.landed else -1
+        return {
+            "candidates": [round(float(v), 4) for v in self.x[:, 0]],
+            "step": self.k, "steps": len(self.timesteps), "t": t,
+            "noise_level": round(float(np.sqrt(1 - self.schedule.alphas_cumprod[t])), 4)
+            if t >= 0 else 0.0,
+            "landed": self.landed, "batch": self.batch, "sampler": self.sampler,
+            "tally": dict(self.tally),
+        }
+
+    @property
+    def done(self) -> bool:
+        """Never: batch after batch drops until the student pauses."""
+        return False
+
+    def summary(self) -> dict:
+        return {"batches": self.batch, **self.tally}
+
+    def command(self, name: str, args: dict, progress: ProgressFn = no_progress) -> dict:
+        if name == "sample":
+            try:
+                self.p.update(validate_params(self.params, args or {}))
+            except ParamError as e:
+                raise CommandError(str(e)) from e
+            self._drop()
+            return {"batch": self.batch, "count": len(self.x), "sampler": self.sampler,
+                    "steps": len(self.timesteps)}
+        return super().command(name, args, progress)
+
+    # -- evaluation --
+    def sample_actions(self, n: int, sampler: str, steps: int, rng: np.random.Generator):
+        return ddpm.sample(self.net, self.schedule, None, n, steps, sampler, rng)[:, 0]
+
+    def evaluate(self, *, progress: ProgressFn = no_progress, sampler: str = "ddpm",
+                 steps: int = 100, samples: int = 1000, seed: int = 0, **_) -> dict:
+        runs = [(sampler, steps)] + [(s, DEFAULT_STEPS[s]) for s in ddpm.SAMPLERS]
+        results = []
+        for i, (sm, st) in enumerate(runs):
+            a = self.sample_actions(samples, sm, st, np.random.default_rng([seed, i]))
+            results.append(landing_stats(a, self.cfg))
+            progress("evaluate", i + 1, len(runs) + 1)
+        methods = {f"{sm}": {"steps": st, **r} for (sm, st), r in zip(runs[1:], results[1:])}
+        methods["mean"] = {"steps": 0, **landing_stats(np.full(samples, self.mean_action),
+                                                       self.cfg)}
+        progress("evaluate", len(runs) + 1, len(runs) + 1)
+        return {**results[0], "sampler": sampler, "steps": steps, "samples": samples,
+                "mean_action": round(self.mean_action, 4), "methods": methods}

@@ -1,0 +1,119 @@
+"""denoise (SPEC §6): a DDPM over two-peaked demo actions lands in the peaks, not between."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sims.base import CommandError, ParamError
+from sims.denoise import CFG, DEFAULT_STEPS, demo_actions, landing_stats
+
+
+@pytest.fixture
+def sim(make_sim):
+    return make_sim("denoise")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_samples_land_in_a_peak_never_the_valley(sim, sampler, seed):
+    m = sim.evaluate(sampler=sampler, steps=DEFAULT_STEPS[sampler], samples=1000, seed=seed)
+    assert m["near_mode_fraction"] >= 0.92          # SPEC: ≥ 0.9
+    assert m["valley_fraction"] <= 0.04             # SPEC: ≤ 0.05
+    assert 0.39 <= m["left_fraction"] <= 0.61       # SPEC: each side in [0.35, 0.65]
+    assert 0.39 <= m["right_fraction"] <= 0.61
+
+
+def test_evaluate_compares_both_samplers_with_mean_regression(sim):
+    m = sim.evaluate(samples=1000, seed=5)
+    assert set(m["methods"]) == {"ddpm", "ddim", "mean"}
+    assert m["methods"]["ddim"]["steps"] == DEFAULT_STEPS["ddim"]
+    for name in ("ddpm", "ddim"):
+        assert m["methods"][name]["near_mode_fraction"] >= 0.9
+    # the MSE regressor's single action sits in the dead valley between the peaks
+    assert m["methods"]["mean"]["valley_fraction"] == 1.0
+    assert m["methods"]["mean"]["near_mode_fraction"] == 0.0
+    json.dumps(m)
+
+
+def test_mean_regression_learns_the_demos_average(sim):
+    scene = sim.scene()
+    assert abs(scene["mean_action"] - scene["demo_mean"]) < 0.02
+    assert abs(scene["mean_action"]) < 0.05
+    lo, hi = scene["modes"]
+    assert abs(scene["mean_action"]) < 0.1 * (hi - lo) / 2
+
+
+def test_demos_are_two_peaked_and_normalised():
+    a = demo_actions(CFG, np.random.default_rng(0))
+    assert a.min() >= -1 and a.max() <= 1
+    s = landing_stats(a)
+    assert s["near_mode_fraction"] > 0.99 and s["valley_fraction"] == 0
+    assert 0.45 < s["left_fraction"] < 0.55
+
+
+def test_scene_density_has_two_peaks_and_a_valley(sim):
+    scene = sim.scene()
+    x, d = np.array(scene["grid"]), np.array(scene["density"])
+    assert len(x) == len(d)
+    peak_left, peak_right = x[np.argmax(np.where(x < 0, d, 0))], x[np.argmax(np.where(x > 0, d, 0))]
+    assert peak_left == pytest.approx(-0.6, abs=0.05) and peak_right == pytest.approx(0.6, abs=0.05)
+    assert d[np.abs(x) < 0.2].max() < 0.01 * d.max()
+    json.dumps(scene)
+
+
+def test_a_batch_streams_every_denoising_step_then_lands(sim):
+    first = sim.reset({"sampler": "ddpm", "steps": 100, "count": 16}, seed=3)
+    assert first["step"] == 0 and first["steps"] == 100 and len(first["candidates"]) == 16
+    frames = [sim.step() for _ in range(100)]
+    assert [f["step"] for f in frames] == list(range(1, 101))
+    last = frames[-1]
+    assert last["landed"] and last["tally"]["total"] == 16
+    assert sum(min(abs(a - 0.6), abs(a + 0.6)) < 0.2 for a in last["candidates"]) >= 13
+    assert len(json.dumps(last)) < 2048
+    assert not sim.done
+
+
+def test_the_next_batch_drops_after_a_pause(sim):
+    sim.reset({"sampler": "ddim", "steps": 10, "count": 8}, seed=0)
+    states = [sim.step() for _ in range(10 + 20)]
+    assert states[9]["landed"] and states[-1]["batch"] == 2 and states[-1]["step"] == 0
+
+
+def test_sample_command_drops_fresh_noise_with_new_params(sim):
+    sim.reset({}, seed=1)
+    for _ in range(5):
+        sim.step()
+    out = sim.command("sample", {"sampler": "ddim", "steps": 8, "count": 5})
+    assert out == {"batch": 2, "count": 5, "sampler": "ddim", "steps": 8}
+    st = sim.state()
+    assert st["step"] == 0 and st["steps"] == 8 and len(st["candidates"]) == 5
+    with pytest.raises(CommandError):
+        sim.command("sample", {"steps": 0})
+
+
+def test_same_seed_same_frames(make_sim):
+    a, b = make_sim("denoise"), make_sim("denoise")
+    fa = [a.reset({"count": 10}, 7)] + [a.step() for _ in range(120)]
+    fb = [b.reset({"count": 10}, 7)] + [b.step() for _ in range(120)]
+    assert fa == fb
+    assert a.evaluate(samples=200, seed=4) == b.evaluate(samples=200, seed=4)
+
+
+def test_params_are_validated(sim):
+    for bad in ({"sampler": "euler"}, {"steps": 101}, {"steps": 1.5}, {"count": 0},
+                {"count": float("nan")}):
+        with pytest.raises(ParamError):
+            sim.reset(bad, 0)
+    with pytest.raises(CommandError):
+        sim.command("evaluate", {"samples": 0})
+
+
+def test_a_live_step_is_cheap(sim):
+    import time
+    sim.reset({"count": 24, "steps": 100}, 0)
+    t0 = time.process_time()          # CPU time: the machine is shared
+    for _ in range(100):
+        sim.step()
+    assert (time.process_time() - t0) / 100 < 1e-3
