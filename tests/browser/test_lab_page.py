@@ -147,6 +147,14 @@ def test_other_labs_draw_their_outcome(server, browser, chapter, lab_id):
     _unstick_topbar(page)
     widget = page.locator(f'.lab-widget[data-lab="{lab_id}"]')
     widget.locator("textarea.lab-code").wait_for(timeout=15000)
+    widget.locator(".lab-instructions summary").click()
+    body = widget.locator(".lab-instructions-body")
+    assert body.locator("pre code").count() >= 1 and body.locator("h4").count() >= 2
+    assert "<" not in body.locator("p").first.inner_text()
+    if lab_id == "dagger-aggregate":
+        assert body.locator("table td").count() >= 12
+        body.screenshot(path=str(SHOTS / "lab-instructions.png"))
+    widget.locator(".lab-instructions summary").click()
     widget.locator("textarea.lab-code").fill((ROOT / "labs" / lab_id / "reference.py").read_text())
     _submit_and_wait(page, widget, 0)
     assert widget.locator(".lab-score-value").inner_text() == "10 / 10"
