@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .base import ParamError, Param, ProgressFn, Sim, no_progress, validate_params, defaults
+from .base import Param, ProgressFn, Sim, defaults, no_progress, validate_params
 from .learn.bc import Classifier, classifier_fit_fn, zero_one_loss
 from .learn.dagger import beta, dagger
 from .learn.nets import FitConfig, NumpyMLP, to_weights
@@ -135,6 +135,7 @@ def observe(E, Psi, k, k_ahead) -> np.ndarray:
 
 
 def features(states: np.ndarray) -> np.ndarray:
+    """``observe`` for a batch of states (N, 3) → (N, 4)."""
     E, Psi, s = states[:, 0], states[:, 1], states[:, 2]
     return observe(E, Psi, K[s], K[s + K_AHEAD])
 
