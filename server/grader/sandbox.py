@@ -238,7 +238,10 @@ class Session:
         self._forked = self._grader._zygote_fork()
         try:
             os.set_blocking(self._forked.req_w, False)
-            hello = self._read()
+            try:
+                hello = self._read()  # our code only so far: a failure here is the sandbox's
+            except StudentCodeError as e:
+                raise SandboxUnavailable(f"the sandboxed child did not start: {e.message}") from None
             if not isinstance(hello, dict) or hello.get("op") != "hello":
                 raise SandboxUnavailable("the child did not start properly")
             self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
@@ -309,7 +312,7 @@ class Session:
             self._die(StudentCodeError(
                 "timeout", f"Your code ran for more than {self._limits.wall_seconds:g} s (wall clock)."))
         except OSError:  # BrokenPipeError: the child is gone
-            self._die(self._classify_exit())
+            self._die_unavailable_or(self._classify_exit)
 
     def _reply(self, what: str) -> dict:
         reply = self._read()
@@ -346,13 +349,21 @@ class Session:
                 "output_too_large", f"Your code produced {e.size} bytes of output; the limit is "
                                     f"{self._limits.output_bytes}."))
         except (protocol.Closed, OSError):
-            self._die(self._classify_exit())
+            self._die_unavailable_or(self._classify_exit)
         try:
             return protocol.loads(data)
         except protocol.ProtocolError as e:
             self._die(StudentCodeError("bad_output", f"The grader received a malformed reply ({e})."))
 
-    def _die(self, error: StudentCodeError) -> None:
+    def _die_unavailable_or(self, classify) -> None:
+        try:
+            error = classify()
+        except SandboxUnavailable:
+            self._die(StudentCodeError("crashed", "The grader stopped during this submission."), quiet=True)
+            raise
+        self._die(error)
+
+    def _die(self, error: StudentCodeError, quiet: bool = False) -> None:
         self._dead = error
         if self._forked is not None:
             self._cpu = max(self._cpu, self._read_cpu())
@@ -362,7 +373,8 @@ class Session:
             self._forked = None
             if slot.cpu is not None:
                 self._cpu = max(self._cpu, slot.cpu)
-        raise error
+        if not quiet:
+            raise error
 
     def _classify_exit(self) -> StudentCodeError:
         """The result pipe closed: find out from the zygote how the child ended."""
@@ -380,7 +392,10 @@ class Session:
         self._cpu = max(self._cpu, cpu)
         limit = self._limits.cpu_seconds
         if status is None:
-            return StudentCodeError("crashed", "Your code stopped the grader process.")
+            if self._grader._zygote is None or not self._grader._zygote.alive():
+                # not the student's doing: the app answers 503 and the submission can be retried
+                raise SandboxUnavailable("the grader stopped or restarted during this submission")
+            return StudentCodeError("crashed", "Your code's process ended without a report.")
         if os.WIFSIGNALED(status):
             sig = os.WTERMSIG(status)
             # RLIMIT_CPU has soft = hard, so the kernel sends SIGKILL; the rusage it reports

@@ -1,5 +1,6 @@
 """The trusted-parent API the labs code against."""
 
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -210,3 +211,28 @@ def test_elapsed_counts_cpu_and_wall(grader):
         child.call("burn")
         cpu, wall = child.elapsed
     assert 0.15 < cpu < 1.5 and wall >= cpu * 0.9
+
+
+def test_no_fd_or_zombie_leaks(grader):
+    before = len(os.listdir("/proc/self/fd"))
+    codes = ["def f():\n    return 1\n", "def f():\n    raise ValueError\n", "import os\ndef f():\n    os._exit(3)\n",
+             "def f(:\n", "def f():\n    return object()\n"]
+    for i in range(40):
+        try:
+            run(grader, codes[i % len(codes)])
+        except StudentCodeError:
+            pass
+    time.sleep(0.3)
+    assert len(os.listdir("/proc/self/fd")) <= before
+    zygote = grader._zygote.proc.pid
+    children = open(f"/proc/{zygote}/task/{zygote}/children").read().split()
+    assert children == []  # every child killed and reaped
+
+
+def test_stopping_mid_submission_is_unavailable_not_the_students_fault():
+    g = Grader()
+    g.start()
+    with g.session("import time\ndef f():\n    time.sleep(3)\n") as child:
+        threading.Timer(0.3, g.stop).start()
+        with pytest.raises(SandboxUnavailable):
+            child.call("f")
