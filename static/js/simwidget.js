@@ -184,7 +184,7 @@ class SimWidget {
     this.resizeObs.observe(this.stage);
     this.visObs = new IntersectionObserver((entries) => {
       this.visible = entries.some((e) => e.isIntersecting);
-      if (this.visible) this.schedule();
+      if (this.visible) { clearTimeout(this.idleTimer); this.idleTimer = 0; this.schedule(); }
     });
     this.visObs.observe(this.stage);
     this.resize();
@@ -532,8 +532,19 @@ class SimWidget {
     this.schedule();
   }
 
+  // repaint on the next animation frame; a widget scrolled out of view repaints at most
+  // once a second (it still streams, and is current when scrolled back or printed)
   schedule() {
-    if (this.rafId || !this.dirty || !this.visible) return;
+    if (this.rafId || !this.dirty) return;
+    if (!this.visible && this.painted) {
+      if (!this.idleTimer) this.idleTimer = setTimeout(() => { this.idleTimer = 0; this.frame(); }, 1000);
+      return;
+    }
+    this.frame();
+  }
+
+  frame() {
+    if (this.rafId) return;
     this.rafId = requestAnimationFrame(() => {
       this.rafId = 0;
       this.paint();
@@ -543,6 +554,7 @@ class SimWidget {
   paint() {
     if (!this.dirty) return;
     this.dirty = false;
+    this.painted = true;
     const ctx = this.ctx;
     ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     const view = this.view();
@@ -563,6 +575,7 @@ class SimWidget {
     this.resizeObs?.disconnect();
     this.visObs?.disconnect();
     cancelAnimationFrame(this.rafId);
+    clearTimeout(this.idleTimer);
   }
 }
 

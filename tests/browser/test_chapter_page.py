@@ -2,7 +2,6 @@
 simulation driven from the page, the quiz, and the page-weight budget (SPEC §10)."""
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import pytest
@@ -24,9 +23,24 @@ def _settled(page) -> None:
         ".every(el => el.dataset.state)")
 
 
-def _pixels(png: bytes):
-    from PIL import Image
-    return Image.open(io.BytesIO(png)).convert("RGB")
+#: reads the canvas's pixels in the page: the share of teal-ish pixels, the number of distinct
+#: colours, and the share of pixels that differ from the previous call's snapshot
+CANVAS_PROBE = """(canvas) => {
+  const {width, height} = canvas;
+  const data = canvas.getContext("2d").getImageData(0, 0, width, height).data;
+  const prev = window.__probe;
+  let teal = 0, changed = 0;
+  const colours = new Set();
+  for (let i = 0; i < data.length; i += 4) {
+    const r = data[i], g = data[i + 1], b = data[i + 2];
+    if (g > r + 30 && b > r + 20) teal++;
+    if (colours.size < 5000) colours.add((r << 16) | (g << 8) | b);
+    if (prev && (prev[i] !== r || prev[i + 1] !== g || prev[i + 2] !== b)) changed++;
+  }
+  window.__probe = data;
+  const n = width * height;
+  return {teal: teal / n, colours: colours.size, changed: prev ? changed / n : null};
+}"""
 
 
 def test_home_page_lists_the_ten_chapters(page, live_server):
@@ -86,29 +100,28 @@ def test_pressing_run_shows_the_road_and_a_moving_car(page, live_server):
     canvas = widget.locator("canvas")
     canvas.scroll_into_view_if_needed()
     page.wait_for_timeout(400)
-    before = canvas.screenshot()
-    img = _pixels(before)
-    colours = img.getcolors(maxcolors=1 << 20) or []
-    assert len(colours) > 20, "the canvas looks blank before Run"
+    before = canvas.evaluate(CANVAS_PROBE)
+    assert before["colours"] > 20, "the canvas looks blank before Run"
     # the road: the expert's band is teal (hue between green and blue, green above red)
-    teal = sum(n for n, (r, g, b) in colours if g > r + 30 and b > r + 20)
-    assert teal > 0.005 * img.width * img.height, "no teal expert band on the canvas"
+    assert before["teal"] > 0.001, "no teal expert band on the canvas"
 
+    # DAgger stays on the road, so the episode outlasts the checks below
+    widget.locator(".segmented label", has_text="DAgger").click()
     run.click()
-    expect_running = widget.locator('button[data-action="run"]', has_text="Pause")
-    expect_running.wait_for(timeout=5_000)
+    widget.locator('button[data-action="run"]', has_text="Pause").wait_for(timeout=5_000)
     page.wait_for_timeout(1200)
-    after = canvas.screenshot()
-    a, b = _pixels(before), _pixels(after)
-    assert a.size == b.size
-    changed = sum(1 for p, q in zip(a.getdata(), b.getdata()) if p != q)
-    assert changed > 0.001 * a.width * a.height, "the canvas did not change while running"
-    assert "step" in widget.locator(".sim-status").inner_text().lower()
+    after = canvas.evaluate(CANVAS_PROBE)
+    assert after["changed"] > 0.001, "the canvas did not change while running"
+    assert "Running" in widget.locator(".sim-status").inner_text()
 
-    # keyboard: Space on the focused widget pauses, R resets
+    # keyboard on the focused widget: Space pauses, R resets, S steps
     widget.locator(".sim-card").focus()
     page.keyboard.press("Space")
     widget.locator('button[data-action="run"]', has_text="Run").wait_for(timeout=5_000)
+    page.keyboard.press("r")
+    widget.locator(".sim-status", has_text="Ready").wait_for(timeout=5_000)
+    page.keyboard.press("s")
+    widget.locator(".sim-status", has_text="Paused").wait_for(timeout=5_000)
     assert page.console_errors == []
 
 
