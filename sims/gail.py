@@ -1,0 +1,228 @@
+"""Chapters 5–6 — GAIL: imitation as matching the expert's distribution of (s, a) pairs.
+
+A 1-D world with fixed-length episodes: a point starts near s = 1 and each action moves it,
+s' = s + dt·a. The expert steers home, a = −s plus a little noise, so its pairs z = (s, a)
+lie along a diagonal line. The policy, a Gaussian π(a | s) = N(θ₀ + θ₁·s, σ²), starts out
+pushing the wrong way with a wide spread. Nobody tells it the expert's actions or any task
+reward: each round a discriminator learns to tell expert pairs from the policy's, and the
+policy takes one policy-gradient (PPO) step on the reward −log(1 − D(s, a)). As the policy's
+pairs come to look like the expert's, the discriminator's accuracy falls towards a coin flip.
+
+Distance between the two clouds is the energy distance (``sims.learn.gail.energy_distance``)
+between the policy's pairs and a held-out set of expert pairs: zero only when the two
+distributions agree, not merely their means.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .base import CommandError, Param, ProgressFn, Sim, no_progress
+from .learn.gail import (Discriminator, GaussianPolicy, PPOConfig, energy_distance,
+                         policy_gradient_step, reward)
+
+
+@dataclass(frozen=True)
+class GailConfig:
+    """World, expert and learning settings."""
+    horizon: int = 8
+    """steps per episode (fixed: a positive reward would otherwise pay for surviving)"""
+    dt: float = 0.25
+    start: tuple[float, float] = (1.0, 0.15)
+    """mean and std of the starting state"""
+    expert_gain: float = 1.0
+    """the expert's action is −expert_gain · s ..."""
+    expert_noise: float = 0.1
+    """... plus Gaussian noise of this std"""
+    expert_episodes: int = 50
+    """the fixed batch of expert demonstrations (400 pairs) the discriminator learns from"""
+    heldout_episodes: int = 25
+    """more expert episodes, never trained on, for measuring accuracy and distance"""
+    expert_seed: int = 2016
+    policy_init: tuple[float, float, float] = (0.6, 0.0, 0.3)
+    """θ₀, θ₁, σ of the initial policy"""
+    policy_lr: float = 0.03
+    episodes_per_round: int = 25
+    """policy rollouts per round (200 pairs, the dots)"""
+    d_hidden: int = 32
+    d_lr: float = 3e-3
+    d_steps: int = 20
+    """discriminator Adam steps per Train D"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    s_range: tuple[float, float] = (-0.5, 2.5)
+    a_range: tuple[float, float] = (-1.5, 1.5)
+    grid: int = 24
+    """the discriminator's field is sent on a grid × grid lattice"""
+    max_rounds: int = 40
+    """a live run stops after this many rounds"""
+
+
+def rollout(act, n: int, rng: np.random.Generator, cfg: GailConfig) -> tuple[np.ndarray, np.ndarray]:
+    """n fixed-length episodes of ``act(s (n,), rng) → a (n,)`` → states, actions (n, horizon)."""
+    s = cfg.start[0] + cfg.start[1] * rng.standard_normal(n)
+    S, A = np.zeros((n, cfg.horizon)), np.zeros((n, cfg.horizon))
+    for t in range(cfg.horizon):
+        a = act(s, rng)
+        S[:, t], A[:, t] = s, a
+        s = s + cfg.dt * a
+    return S, A
+
+
+def expert(cfg: GailConfig):
+    return lambda s, rng: -cfg.expert_gain * s + cfg.expert_noise * rng.standard_normal(len(s))
+
+
+def pairs(S: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """(E, T) states and actions → z (E·T, 2)."""
+    return np.column_stack([S.ravel(), A.ravel()])
+
+
+def r4(v: float) -> float:
+    return round(float(v), 4)
+
+
+class GailSim(Sim):
+    id = "gail"
+    title = "GAIL: the discriminator and the adversarial loop"
+    chapter = 5
+    params: dict[str, Param] = {}
+    commands = ("evaluate", "train_d", "policy_step")
+    state_commands = ("train_d", "policy_step")
+    evaluate_args = {"rounds": Param("int", 30, min=1, max=200, label="rounds")}
+
+    @classmethod
+    def config(cls) -> GailConfig:
+        return GailConfig()
+
+    def __init__(self, models: Any):
+        super().__init__(models)
+        self.cfg = cfg = self.config()
+        rng = np.random.default_rng(cfg.expert_seed)
+        self.z_expert = pairs(*rollout(expert(cfg), cfg.expert_episodes, rng, cfg))
+        self.z_heldout = pairs(*rollout(expert(cfg), cfg.heldout_episodes, rng, cfg))
+        self.reset(dict(self.p), 0)
+
+    def scene(self) -> dict:
+        cfg = self.cfg
+        show = self.z_expert[::2]  # 200 of the 400 demonstrated pairs
+        return {"s_range": list(cfg.s_range), "a_range": list(cfg.a_range), "grid": cfg.grid,
+                "expert": [[round(float(s), 3), round(float(a), 3)] for s, a in show],
+                "max_rounds": cfg.max_rounds}
+
+    # ---- the adversarial loop, one piece at a time ----
+    def reset(self, params: dict[str, Any], seed: int) -> dict:
+        cfg = self.cfg
+        self.p = dict(params)
+        self.rng = np.random.default_rng(seed)
+        mid = [np.mean(cfg.s_range), np.mean(cfg.a_range)]
+        half = [np.ptp(cfg.s_range) / 2, np.ptp(cfg.a_range) / 2]
+        self.D = Discriminator(cfg.d_hidden, cfg.d_lr, seed=seed % (2**31), scale=half, shift=mid)
+        self.policy = GaussianPolicy(*cfg.policy_init, lr=cfg.policy_lr)
+        self.round = 0
+        self.d_trained = False
+        self.accuracy_history: list[float] = []
+        self.distance_history: list[float] = []
+        self._sample()
+        return self.state()
+
+    def _sample(self) -> None:
+        """Roll out the current policy: the batch the dots show and the next steps use."""
+        S, A = rollout(self.policy.sample, self.cfg.episodes_per_round, self.rng, self.cfg)
+        self.S, self.A = S, A
+
+    def train_d(self, steps: int | None = None) -> dict:
+        """Fit D to the expert pairs vs the current policy pairs; measure on fresh pairs."""
+        cfg = self.cfg
+        pick = self.rng.permutation(len(self.z_expert))
+        self.D.train(self.z_expert[pick], pairs(self.S, self.A), steps or cfg.d_steps)
+        self.d_trained = True
+        fresh = pairs(*rollout(self.policy.sample, cfg.heldout_episodes, self.rng, cfg))
+        acc = self.D.accuracy(self.z_heldout, fresh)
+        dist = energy_distance(fresh, self.z_heldout)
+        self.accuracy_history.append(r4(acc))
+        self.distance_history.append(r4(dist))
+        return {"accuracy": r4(acc), "distance": r4(dist)}
+
+    def policy_step(self) -> dict:
+        """One PPO step on the reward −log(1 − D) of the current pairs, then re-sample."""
+        z = pairs(self.S, self.A)
+        r = reward(self.D.logits(z).detach()).reshape(self.S.shape)
+        policy_gradient_step(self.policy, self.S, self.A, r, self.cfg.ppo)
+        self.round += 1
+        self._sample()
+        return {"mean_reward": r4(r.mean()), **{k: r4(v) for k, v in self.policy.describe().items()}}
+
+    def step(self) -> dict:
+        """Run / Auto: one full round — train D, then one policy step."""
+        if not self.done:
+            self.train_d()
+            self.policy_step()
+        return self.state()
+
+    def state(self) -> dict:
+        cfg = self.cfg
+        gs = np.linspace(*cfg.s_range, cfg.grid)
+        ga = np.linspace(*cfg.a_range, cfg.grid)
+        S, A = np.meshgrid(gs, ga)  # rows = actions (bottom to top), columns = states
+        field_ = self.D.prob(np.column_stack([S.ravel(), A.ravel()]))
+        z = pairs(self.S, self.A)
+        return {
+            "round": self.round,
+            "policy": [[round(float(s), 2), round(float(a), 2)] for s, a in z],
+            "field": [int(round(100 * p)) for p in field_],   # D(s, a) in percent, row-major
+            "d_trained": self.d_trained,
+            "accuracy": self.accuracy_history[-1] if self.accuracy_history else None,
+            "distance": self.distance_history[-1] if self.distance_history else None,
+            "accuracy_history": self.accuracy_history[-cfg.max_rounds:],
+            "distance_history": self.distance_history[-cfg.max_rounds:],
+            "theta": {k: round(v, 3) for k, v in self.policy.describe().items()},
+        }
+
+    @property
+    def done(self) -> bool:
+        return self.round >= self.cfg.max_rounds
+
+    def summary(self) -> dict:
+        return {"rounds": self.round, "accuracy_history": self.accuracy_history,
+                "distance_history": self.distance_history}
+
+    def command(self, name: str, args: dict[str, Any], progress: ProgressFn = no_progress) -> dict:
+        if name == "train_d":
+            steps = args.get("steps", self.cfg.d_steps)
+            if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 500:
+                raise CommandError("steps must be a whole number from 1 to 500")
+            return self.train_d(steps)
+        if name == "policy_step":
+            if args:
+                raise CommandError("policy_step takes no arguments")
+            return self.policy_step()
+        return super().command(name, args, progress)
+
+    # ---- evaluate: a fresh run of ``rounds`` rounds, nothing streamed ----
+    def evaluate(self, *, progress: ProgressFn = no_progress, rounds: int = 30, seed: int = 0,
+                 **_: Any) -> dict:
+        run = type(self)(self.models)
+        run.reset(dict(self.p), seed)
+        for i in range(rounds):
+            run.train_d()
+            run.policy_step()
+            progress("evaluate", i + 1, rounds)
+        acc, dist = run.accuracy_history, run.distance_history
+        tail = max(1, min(10, rounds))
+        final_distance = float(np.mean(dist[-tail:]))
+        return {
+            "accuracy_history": acc,
+            "initial_accuracy": acc[0],
+            "final_accuracy": r4(np.mean(acc[-tail:])),
+            "distance_history": dist,
+            "initial_distance": dist[0],
+            "final_distance": r4(final_distance),
+            # the unbiased estimate can dip just below 0 once the clouds match: count that as 0
+            "distance_reduction": r4(1 - max(final_distance, 0.0) / dist[0]) if dist[0] > 0 else 0.0,
+            "policy": {k: r4(v) for k, v in run.policy.describe().items()},
+            "expert": {"theta0": 0.0, "theta1": -self.cfg.expert_gain,
+                       "sigma": self.cfg.expert_noise},
+            "rounds": rounds,
+        }
