@@ -1,0 +1,373 @@
+"""Chapter 3 — two good demos, one rock: mean regression drives into it, a generative policy
+goes around.
+
+The world (normalised units): cars drive down a straight road at one step per 1/48 of its
+length; the lateral position y ∈ [−1, 1] changes by ``u·u_max`` per step plus a little
+noise, with the steering command u ∈ [−1, 1]. A rock sits on the centre line three quarters
+of the way down; a car whose |y| is under the rock's half-width plus its own as it passes
+crashes.
+
+Two demonstrators drive the road: they keep the lane until the fork, then one always swerves
+left and the other always right (50/50), each to ±0.6. Both policies see the same
+observation (how far down the road, y) and predict the same thing — a chunk of the next 16
+steering commands — and the same driver executes the first 8 before asking again (Diffusion
+Policy's T_p = 16, T_a = 8). They differ only in how they were trained on those demos:
+
+* ``mean``: an MLP fitted by MSE. Where the demos branch the best single chunk under squared
+  error is the average of "swerve left" and "swerve right": straight on.
+* ``multimodal``: a mixture density network (Bishop 1994) over chunks: K Gaussian components
+  whose weights, means and spreads depend on the observation, fitted by maximum likelihood.
+  Nobody tells it there are two demonstrators; where the demos branch, two components take
+  the two swerves. Each plan samples a component, so a car commits to one swerve; executing
+  part of it takes the car to where only that swerve was demonstrated. (Chapter 7's
+  diffusion policy is the other way to the same end; ``denoise`` and ``bench`` use it.)
+
+The demonstrators split at a step where the driver re-plans (24) and the rock comes 12 steps
+later: a car that plans "straight on" there is still on the centre line at the next re-plan,
+too late to get around. The policies are trained on the (observation, next chunk) pairs of
+the steps at which the driver asks them. The driver below never looks at which policy it
+executes.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .base import Param, ProgressFn, Sim, defaults, no_progress, validate_params
+from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
+
+POLICIES = ("mean", "multimodal")
+
+
+@dataclass(frozen=True)
+class RockConfig:
+    """The world, the demonstrators and the training recipe (its repr keys the model cache)."""
+    steps: int = 48
+    """steps from the start to the end of the road"""
+    rock_step: int = 36
+    """the step at which a car is level with the rock"""
+    rock_half_length: int = 1
+    """the rock spans rock_step ± this many steps"""
+    rock_half_width: float = 0.25
+    """lateral half-width of the rock"""
+    car_half_width: float = 0.05
+    u_max: float = 0.06
+    """lateral move per step at full steering"""
+    noise: float = 0.004
+    """σ of the lateral disturbance per step"""
+    start_spread: float = 0.03
+    """σ of the starting lateral position"""
+    fork_step: int = 24
+    """where the demonstrators begin to swerve"""
+    swerve_end_step: int = 33
+    """where their target offset reaches ±swerve"""
+    swerve: float = 0.6
+    """the demonstrated lateral offset past the rock (left −, right +)"""
+    gain: float = 0.6
+    """demonstrators close this share of the gap to their target each step"""
+    horizon: int = 16
+    """T_p: steering commands per predicted chunk"""
+    execute: int = 8
+    """T_a: commands executed before the policy is asked again"""
+    n_demos: int = 400
+    """demonstrated drives (the two demonstrators alternate)"""
+    hidden: int = 64
+    """width of both networks (two tanh layers)"""
+    mse_epochs: int = 100
+    components: int = 3
+    """K, the mixture's components (more than the two swerves: it must find them itself)"""
+    mdn_epochs: int = 120
+    min_sigma: float = 0.02
+    """floor of each component's spread (steering units), for a stable likelihood"""
+    seed: int = 0
+
+
+CFG = RockConfig()
+
+
+# ---- the world ------------------------------------------------------------------------------
+
+def observe(step: np.ndarray, y: np.ndarray, cfg: RockConfig = CFG) -> np.ndarray:
+    """(n, 2): progress down the road in [−1, 1] and the lateral position (scaled by 1/0.3
+    so that the demonstrated offsets span a unit-sized range)."""
+    return np.stack([2.0 * step / cfg.steps - 1.0, y / 0.3], axis=-1)
+
+
+def move(y: np.ndarray, u: np.ndarray, rng: np.random.Generator, cfg: RockConfig = CFG):
+    """One step of lateral motion with the executed command u (n,)."""
+    return np.clip(y + cfg.u_max * np.clip(u, -1, 1) + cfg.noise * rng.standard_normal(len(y)),
+                   -1.0, 1.0)
+
+
+def hits_rock(step_after: int, y: np.ndarray, cfg: RockConfig = CFG) -> np.ndarray:
+    return (abs(step_after - cfg.rock_step) <= cfg.rock_half_length) & \
+        (np.abs(y) < cfg.rock_half_width + cfg.car_half_width)
+
+
+def demonstrator_target(step: np.ndarray, side: np.ndarray, cfg: RockConfig = CFG) -> np.ndarray:
+    """Lateral target: the centre line, then a smooth swerve to side·swerve past the fork."""
+    z = np.clip((step - cfg.fork_step) / (cfg.swerve_end_step - cfg.fork_step), 0.0, 1.0)
+    return side * cfg.swerve * z * z * (3 - 2 * z)
+
+
+def demonstrator(step: np.ndarray, y: np.ndarray, side: np.ndarray, cfg: RockConfig = CFG):
+    """Each demonstrator steers toward its own target, whichever side the car is on now."""
+    gap = demonstrator_target(step + 1, side, cfg) - y
+    return np.clip(cfg.gain * gap / cfg.u_max, -1.0, 1.0)
+
+
+def demonstrations(cfg: RockConfig, rng: np.random.Generator):
+    """Drives by the two demonstrators: states (n, steps, 2 = [step, y]), commands (n, steps)
+    and which side each drive went (n,)."""
+    n = cfg.n_demos
+    side = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)      # the two take turns: exactly 50/50
+    y = cfg.start_spread * rng.standard_normal(n)
+    S, U = [], []
+    for k in range(cfg.steps):
+        step = np.full(n, k)
+        u = demonstrator(step, y, side, cfg)
+        S.append(np.stack([step, y], axis=1))
+        U.append(u)
+        y = move(y, u, rng, cfg)
+    return np.stack(S, axis=1), np.stack(U, axis=1), side
+
+
+def chunks(U: np.ndarray, horizon: int) -> np.ndarray:
+    """(n, steps) commands → (n, steps, horizon): the next ``horizon`` from every step
+    (past the end of the road the last command repeats)."""
+    pad = np.concatenate([U, np.repeat(U[:, -1:], horizon, axis=1)], axis=1)
+    return np.stack([pad[:, k:k + horizon] for k in range(U.shape[1])], axis=1)
+
+
+# ---- the two policies: observation (n, 2) → chunk (n, horizon) -------------------------------
+
+class MeanPolicy:
+    """The MSE regressor: one chunk per observation."""
+
+    def __init__(self, weights: list):
+        self.net = NumpyMLP(weights)
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return np.clip(self.net(obs), -1.0, 1.0)
+
+
+def mdn_split(out: torch.Tensor | np.ndarray, K: int, H: int, min_sigma: float):
+    """Network output (n, K·(H+2)) → logits (n, K), means (n, K, H), sigmas (n, K)."""
+    logits, means, raw = out[:, :K], out[:, K:K + K * H], out[:, K + K * H:]
+    lib = torch if isinstance(out, torch.Tensor) else np
+    softplus = torch.nn.functional.softplus if lib is torch else (lambda v: np.logaddexp(0, v))
+    return logits, means.reshape(-1, K, H), min_sigma + softplus(raw)
+
+
+def mdn_nll(K: int, H: int, min_sigma: float):
+    """−log p(chunk | obs) under the mixture (isotropic Gaussian components), batch mean."""
+    def loss(out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        logits, means, sig = mdn_split(out, K, H, min_sigma)
+        sq = ((y[:, None, :] - means) ** 2).sum(-1)                         # (n, K)
+        log_comp = -0.5 * sq / sig ** 2 - H * torch.log(sig)
+        return -torch.logsumexp(torch.log_softmax(logits, -1) + log_comp, -1).mean()
+    return loss
+
+
+class MixturePolicy:
+    """The mixture density network: per observation, pick a component by its weight and
+    sample a chunk from it."""
+
+    def __init__(self, weights: list, K: int, H: int, min_sigma: float):
+        self.net, self.K, self.H, self.min_sigma = NumpyMLP(weights), K, H, min_sigma
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        logits, means, sig = mdn_split(self.net(obs), self.K, self.H, self.min_sigma)
+        p = np.exp(logits - logits.max(1, keepdims=True))
+        p /= p.sum(1, keepdims=True)
+        k = (rng.random((len(obs), 1)) > np.cumsum(p, 1)).sum(1).clip(0, self.K - 1)  # (n,)
+        rows = np.arange(len(obs))
+        z = rng.standard_normal((len(obs), self.H))
+        return np.clip(means[rows, k] + sig[rows, k, None] * z, -1.0, 1.0)
+
+
+class Drive:
+    """A batch of cars driven by one chunk policy: re-plan every ``execute`` steps."""
+
+    def __init__(self, policy, n: int, rng: np.random.Generator, cfg: RockConfig = CFG):
+        self.policy, self.rng, self.cfg = policy, rng, cfg
+        self.k = 0
+        self.y = cfg.start_spread * rng.standard_normal(n)
+        self.crashed = np.zeros(n, bool)
+        self.plan = np.zeros((n, cfg.horizon))
+        self.commands = np.zeros((n, cfg.steps))
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.cfg.steps
+
+    def step(self) -> None:
+        c = self.cfg
+        i = self.k % c.execute
+        if i == 0:
+            self.plan = self.policy(observe(np.full(len(self.y), self.k), self.y, c), self.rng)
+        u = np.where(self.crashed, 0.0, self.plan[:, i])
+        self.commands[:, self.k] = u
+        y = move(self.y, u, self.rng, c)
+        self.y = np.where(self.crashed, self.y, y)       # a crashed car stays where it hit
+        self.k += 1
+        self.crashed |= hits_rock(self.k, self.y, c)
+
+    def planned_path(self) -> np.ndarray:
+        """(n, m): where the rest of the current plan would take each car (noise-free)."""
+        c = self.cfg
+        i = self.k % c.execute
+        if i == 0 or self.done:
+            return np.zeros((len(self.y), 0))
+        rest = self.plan[:, i:c.execute]
+        return self.y[:, None] + c.u_max * np.cumsum(rest, axis=1)
+
+
+def rock_passes(drive: Drive, cfg: RockConfig = CFG) -> dict:
+    """left / right = share of cars that passed the rock on that side without crashing."""
+    ok = ~drive.crashed
+    return {"crash_rate": round(float(drive.crashed.mean()), 4),
+            "left_fraction": round(float((ok & (drive.y < 0)).mean()), 4),
+            "right_fraction": round(float((ok & (drive.y > 0)).mean()), 4)}
+
+
+# ---- training -------------------------------------------------------------------------------
+
+def train_models(cfg: RockConfig = CFG, progress: ProgressFn = no_progress) -> dict:
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    S, U, side = demonstrations(cfg, rng)
+    # the driver asks for a plan every `execute` steps, so the (observation, chunk) pairs
+    # are taken at those steps of every demo
+    asked = np.arange(0, cfg.steps, cfg.execute)
+    obs = observe(S[:, asked, 0], S[:, asked, 1], cfg).reshape(-1, 2)          # (n·|asked|, 2)
+    target = chunks(U, cfg.horizon)[:, asked].reshape(-1, cfg.horizon)        # (n·|asked|, H)
+    total = cfg.mse_epochs + cfg.mdn_epochs
+    reg = mlp(2, cfg.horizon, hidden=cfg.hidden, layers=2, seed=cfg.seed)
+    fit(reg, obs, target, FitConfig(epochs=cfg.mse_epochs, lr=3e-3, seed=cfg.seed),
+        on_epoch=lambda e, n: progress("train policies", e, total))
+    K, H = cfg.components, cfg.horizon
+    mdn = mlp(2, K * (H + 2), hidden=cfg.hidden, layers=2, seed=cfg.seed)
+    fit(mdn, obs, target, FitConfig(epochs=cfg.mdn_epochs, lr=3e-3, seed=cfg.seed),
+        loss=mdn_nll(K, H, cfg.min_sigma),
+        on_epoch=lambda e, n: progress("train policies", cfg.mse_epochs + e, total))
+    shown = np.concatenate([np.flatnonzero(side < 0)[:6], np.flatnonzero(side > 0)[:6]])
+    return {"mean": to_weights(reg), "multimodal": to_weights(mdn),
+            "demo_paths": [[round(float(v), 4) for v in S[i, :, 1]] for i in shown],
+            "demo_sides": [int(side[i]) for i in shown],
+            "demo_swerve_commands": demo_swerve_commands(U, side, cfg),
+            "train_seconds": round(time.perf_counter() - t0, 2)}
+
+
+def demo_swerve_commands(U: np.ndarray, side: np.ndarray, cfg: RockConfig) -> list[float]:
+    """The two demonstrated swerves: each demonstrator's mean command from the fork to the rock."""
+    w = U[:, cfg.fork_step:cfg.rock_step].mean(axis=1)
+    return [round(float(w[side < 0].mean()), 4), round(float(w[side > 0].mean()), 4)]
+
+
+# ---- the sim --------------------------------------------------------------------------------
+
+class RockSim(Sim):
+    id = "rock"
+    title = "Two good demos, one rock"
+    chapter = 3
+    params = {
+        "policy": Param("choice", "mean", choices=POLICIES, label="Policy",
+                        help="mean regression (MSE) or a multimodal policy (a mixture density network)"),
+        "cars": Param("int", 6, min=1, max=12, label="Cars per run"),
+    }
+    evaluate_args = {"episodes": Param("int", 200, min=1, max=2000, label="episodes")}
+
+    @classmethod
+    def config(cls) -> RockConfig:
+        return CFG
+
+    @classmethod
+    def train(cls, progress: ProgressFn = no_progress) -> dict:
+        return train_models(CFG, progress)
+
+    def __init__(self, models: dict):
+        super().__init__(models)
+        self.cfg = CFG
+        self.policies = {"mean": MeanPolicy(models["mean"]),
+                         "multimodal": MixturePolicy(models["multimodal"], CFG.components,
+                                                     CFG.horizon, CFG.min_sigma)}
+        self.reset(defaults(self.params), 0)
+
+    def scene(self) -> dict:
+        c = self.cfg
+        return {
+            "steps": c.steps, "road_half_width": 1.0, "car_half_width": c.car_half_width,
+            "rock": {"step": c.rock_step, "half_length": c.rock_half_length + 0.5,
+                     "half_width": c.rock_half_width},
+            "fork_step": c.fork_step, "horizon": c.horizon, "execute": c.execute,
+            "demo_paths": self.models["demo_paths"], "demo_sides": self.models["demo_sides"],
+        }
+
+    def reset(self, params: dict, seed: int) -> dict:
+        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+        self.rng = np.random.default_rng(seed)
+        self.running = self.p["policy"]
+        self.drive = Drive(self.policies[self.running], self.p["cars"], self.rng, self.cfg)
+        return self.state()
+
+    def set_params(self, params: dict) -> None:
+        """Both params take effect at the next reset (a run keeps its cars and policy)."""
+        self.p.update(validate_params(self.params, params))
+
+    def step(self) -> dict:
+        if not self.done:
+            self.drive.step()
+        return self.state()
+
+    def state(self) -> dict:
+        d = self.drive
+        plan = d.planned_path()
+        return {
+            "step": d.k, "y": [round(float(v), 4) for v in d.y],
+            "crashed": [bool(v) for v in d.crashed],
+            "plan": [[round(float(v), 3) for v in row] for row in plan],
+            "replanned": d.k % self.cfg.execute == 0,
+            "policy": self.running,
+        }
+
+    @property
+    def done(self) -> bool:
+        return self.drive.done
+
+    def summary(self) -> dict:
+        s = rock_passes(self.drive, self.cfg)
+        n = len(self.drive.y)
+        return {"cars": n, "crashed": int(self.drive.crashed.sum()),
+                "left": int(round(s["left_fraction"] * n)),
+                "right": int(round(s["right_fraction"] * n)), "policy": self.running}
+
+    def mean_action_at_rock(self) -> float:
+        """The MSE policy's mean command from the fork to the rock, planned on the centre line
+        at the last re-plan before the fork (the decision the demos disagree on)."""
+        c = self.cfg
+        k = (c.fork_step // c.execute) * c.execute
+        chunk = self.policies["mean"](observe(np.array([k]), np.zeros(1), c), self.rng)[0]
+        lo, hi = c.fork_step - k, min(c.rock_step - k, c.horizon)
+        return float(chunk[lo:hi].mean())
+
+    def evaluate(self, *, progress: ProgressFn = no_progress, episodes: int = 200,
+                 seed: int = 0, **_) -> dict:
+        methods = {}
+        for i, name in enumerate(POLICIES):
+            drive = Drive(self.policies[name], episodes, np.random.default_rng([seed, i]),
+                          self.cfg)
+            while not drive.done:
+                drive.step()
+            w = drive.commands[:, self.cfg.fork_step:self.cfg.rock_step].mean(axis=1)
+            methods[name] = {**rock_passes(drive, self.cfg),
+                             "mean_abs_swerve_command": round(float(np.abs(w).mean()), 4)}
+            progress("evaluate", i + 1, len(POLICIES))
+        return {"episodes": episodes, "methods": methods,
+                "mean_action_at_rock": round(self.mean_action_at_rock(), 4),
+                "demo_modes": self.models["demo_swerve_commands"],
+                "units": "steering command, ±1 = full lateral speed"}
