@@ -1,0 +1,111 @@
+// gail (chapters 5–6): each dot is a state–action pair z = (s, a). Teal: the expert's fixed
+// demonstrations. Warm: the current policy's pairs. The shading is the discriminator's
+// D(s, a) — teal where it says "expert", warm where it says "policy". Right: D's accuracy on
+// fresh pairs and the energy distance between the two clouds, round by round.
+
+import { clear, color, scale, polyline, dots, label, axes } from "../draw.js";
+
+function layout(view) {
+  const padL = 52, padT = 24, gap = 60, padR = 12, padB = 46;
+  const side = Math.max(120, Math.min(view.height - padT - padB, (view.width - padL - gap - padR) * 0.58));
+  const right = { x: padL + side + gap, w: view.width - padL - side - gap - padR };
+  const ph = (side - 40) / 2;
+  return {
+    field: { x: padL, y: padT, w: side, h: side },
+    acc: { x: right.x, y: padT, w: right.w, h: ph },
+    dist: { x: right.x, y: padT + ph + 40, w: right.w, h: ph },
+  };
+}
+
+function miniPlot(ctx, rect, values, { lo, hi, stroke, ylabel, refLine, refLabel, rounds }) {
+  const x = scale([0, Math.max(rounds, values.length, 2)], [rect.x, rect.x + rect.w]);
+  const y = scale([lo, hi], [rect.y + rect.h, rect.y]);
+  axes(ctx, rect, x, y, { ylabel, yticks: [lo, (lo + hi) / 2, hi].map((v) => +v.toPrecision(2)) });
+  if (refLine !== undefined) {
+    polyline(ctx, [[rect.x, y(refLine)], [rect.x + rect.w, y(refLine)]], { stroke: color("muted"), width: 1, dash: [4, 4] });
+    if (refLabel) label(ctx, refLabel, rect.x + rect.w - 4, y(refLine) - 5, { align: "right", fill: color("muted") });
+  }
+  const pts = values.map((v, i) => [x(i + 1), y(Math.max(lo, Math.min(hi, v)))]);
+  polyline(ctx, pts, { stroke, width: 2 });
+  dots(ctx, pts.slice(-1), { fill: stroke, r: 3.5 });
+}
+
+export default {
+  aspect: 16 / 9,
+  buttons: [
+    { label: "Train D", command: "train_d", args: {} },
+    { label: "Policy step", command: "policy_step", args: {} },
+  ],
+  legend: [
+    { color: "teal", label: "expert pairs (s, a)" },
+    { color: "warm", label: "policy pairs" },
+  ],
+
+  draw(ctx, view) {
+    clear(ctx, view);
+    const scene = view.scene || {};
+    const L = layout(view);
+    const [s0, s1] = scene.s_range || [-0.5, 2.5];
+    const [a0, a1] = scene.a_range || [-1.5, 1.5];
+    const n = scene.grid || 24;
+    const sx = scale([s0, s1], [L.field.x, L.field.x + L.field.w]);
+    const sy = scale([a0, a1], [L.field.y + L.field.h, L.field.y]);
+    const st = view.state;
+
+    // the discriminator's field: D(s, a) on a grid, row-major with rows = actions (low → high)
+    if (st && st.field && st.d_trained) {
+      const cw = L.field.w / (n - 1), ch = L.field.h / (n - 1);
+      ctx.save();
+      for (let i = 0; i < n; i++) {
+        for (let j = 0; j < n; j++) {
+          const p = st.field[i * n + j] / 100;
+          const px = sx(s0 + (j / (n - 1)) * (s1 - s0)) - cw / 2;
+          const py = sy(a0 + (i / (n - 1)) * (a1 - a0)) - ch / 2;
+          ctx.fillStyle = p >= 0.5 ? color("teal", 0.1 + 0.5 * (p - 0.5)) : color("warm", 0.1 + 0.5 * (0.5 - p));
+          ctx.fillRect(Math.max(L.field.x, px), Math.max(L.field.y, py), cw + 0.5, ch + 0.5);
+        }
+      }
+      ctx.restore();
+    }
+    axes(ctx, L.field, sx, sy, { xlabel: "state s", ylabel: "action a", grid: false });
+    dots(ctx, (scene.expert || []).map(([s, a]) => [sx(s), sy(a)]), { fill: color("teal"), r: 3, alpha: 0.85 });
+    if (st) {
+      const inside = st.policy.filter(([s, a]) => s >= s0 && s <= s1 && a >= a0 && a <= a1);
+      dots(ctx, inside.map(([s, a]) => [sx(s), sy(a)]), { fill: color("warm"), r: 3, alpha: 0.85 });
+      const note = st.d_trained ? "shading: D(s, a) — teal = \"expert\", warm = \"policy\"" : "D not trained yet";
+      label(ctx, `round ${st.round} · ${note}`, L.field.x, L.field.y - 8, { weight: 600 });
+    }
+
+    // accuracy and distance over rounds
+    const rounds = scene.max_rounds || 40;
+    const acc = (st && st.accuracy_history) || [];
+    const dist = (st && st.distance_history) || [];
+    miniPlot(ctx, L.acc, acc, { lo: 0.3, hi: 1, stroke: color("ink"), ylabel: "D accuracy", refLine: 0.5, refLabel: "coin flip", rounds });
+    const dmax = Math.max(0.1, ...dist);
+    miniPlot(ctx, L.dist, dist, { lo: 0, hi: +dmax.toPrecision(2), stroke: color("warm"), ylabel: "distance", rounds });
+    label(ctx, "round", L.dist.x + L.dist.w / 2, L.dist.y + L.dist.h + 32, { align: "center", weight: 600 });
+  },
+
+  status(view) {
+    const st = view.state;
+    if (!st) return "";
+    const acc = st.accuracy === null || st.accuracy === undefined ? "—" : `${(100 * st.accuracy).toFixed(0)} %`;
+    const dist = st.distance === null || st.distance === undefined ? "—" : st.distance.toFixed(3);
+    const th = st.theta || {};
+    return `round ${st.round} · D accuracy ${acc} · distance ${dist} · policy a ≈ ${(th.theta0 ?? 0).toFixed(2)} ` +
+      `${(th.theta1 ?? 0) < 0 ? "−" : "+"} ${Math.abs(th.theta1 ?? 0).toFixed(2)}·s, σ ${(th.sigma ?? 0).toFixed(2)}`;
+  },
+
+  evaluateTable(data) {
+    const pct = (v) => `${(100 * v).toFixed(1)} %`;
+    return {
+      caption: `${data.rounds} rounds of Train D + Policy step · final = mean of the last 10 rounds · ` +
+        `distance = energy distance between policy and held-out expert pairs (reduced by ${pct(data.distance_reduction)})`,
+      columns: ["", "first round", "final"],
+      rows: [
+        ["D's accuracy on fresh pairs", pct(data.initial_accuracy), pct(data.final_accuracy)],
+        ["distance to the expert", data.initial_distance.toFixed(3), data.final_distance.toFixed(3)],
+      ],
+    };
+  },
+};
