@@ -1,9 +1,32 @@
 """Sandboxed grading of student code: a zygote forks one confined child per submission.
 
     grader = Grader(limits=Limits(), dev_mode=False)
-    grader.start()
-    with grader.session(code) as child:
+    grader.start()                                   # never raises; see grader.status()
+    with grader.session(code) as child:              # SandboxUnavailable if it cannot run
         value = child.call("aggregate", D_obs, D_act, new_obs, new_act)
+        child.elapsed                                # Elapsed(cpu=..., wall=...) seconds
+    grader.stop()
+
+Modules: ``sandbox`` (the trusted parent: Grader, Session), ``zygote`` (the forking process),
+``layers`` and ``seccomp`` (the child's confinement), ``child`` (the child's request loop),
+``protocol`` (length-framed, size-capped JSON; never pickle), ``selftest`` (start-up probes),
+``limits`` (the frozen Limits dataclass).
+
+Choices worth knowing:
+
+* The child needs no file at all. Every module a submission may import is imported by the
+  zygote before it forks; the child then sits in an empty read-only root with Landlock
+  denying every file right. This is also how the Python under /root/.pyenv (mode 0700, not
+  readable by nobody) is handled: nothing is read after the uid drop, so nothing needs
+  granting. Importing anything else fails with "module 'x' is not available in the grader".
+* The zygote is a fresh interpreter (``python -I``) with a minimal environment that loads only
+  this package from its directory: the app, its settings, tokens, lab references and hidden
+  tests are never in the memory the children copy.
+* seccomp is a hand-assembled BPF allow-list (x86-64; no libseccomp needed). Other
+  architectures are killed; on a non-x86-64 host the layer is missing and the grader refuses.
+* Required layers (else refuse, unless dev_mode): closed fds, setsid, uid drop, rlimits,
+  no_new_privs, Landlock, seccomp, single-threaded zygote. Namespaces and the empty root are
+  defence in depth and may be absent (e.g. in a container); status() lists what is active.
 """
 
 from .limits import Limits

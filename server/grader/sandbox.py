@@ -7,21 +7,15 @@ re-checks the key layers of every child from outside through /proc before sendin
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
-import json
 import logging
 import os
 import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any, NamedTuple
 
 from . import protocol
+from .control import Forked, SandboxUnavailable, ZygoteClient, kill_and_close
 from .limits import Limits
 
 log = logging.getLogger("server.grader")
@@ -40,10 +34,6 @@ REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock"
                    "zygote_single_thread")
 
 
-class SandboxUnavailable(RuntimeError):
-    """The sandbox cannot run code right now (layers missing, zygote down, ...)."""
-
-
 class StudentCodeError(Exception):
     """The submission failed in a way the student should be told about."""
 
@@ -57,146 +47,6 @@ class StudentCodeError(Exception):
 class Elapsed(NamedTuple):
     cpu: float
     wall: float
-
-
-class _Exit:
-    """Filled in by the reader thread when the zygote reports the child's wait status."""
-
-    def __init__(self) -> None:
-        self.event = threading.Event()
-        self.status: int | None = None
-        self.cpu: float | None = None
-
-
-class _Forked(NamedTuple):
-    pid: int
-    pidfd: int
-    req_w: int
-    resp_r: int
-    exit: _Exit
-
-
-class _Zygote:
-    """The parent's end of the control socket, with one reader thread."""
-
-    def __init__(self, limits: Limits, skip_layers: tuple[str, ...] = ()):
-        self.limits = limits
-        parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        package_dir = str(Path(__file__).resolve().parent)
-        env = {"PATH": "/usr/bin:/bin", "LANG": "C.UTF-8", "OPENBLAS_NUM_THREADS": "1",
-               "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1"}
-        from .zygote import BOOT
-
-        self.proc = subprocess.Popen(
-            [sys.executable, "-I", "-c", BOOT, package_dir, str(child_sock.fileno()),
-             json.dumps({**dataclasses.asdict(limits), "skip_layers": list(skip_layers)})],
-            pass_fds=[child_sock.fileno()], env=env, cwd="/", stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL, start_new_session=True,
-        )
-        child_sock.close()
-        self.sock = parent_sock
-        self.lock = threading.Lock()
-        self.ids = itertools.count(1)
-        self.pending: dict[int, list] = {}
-        self.exits: dict[int, _Exit] = {}
-        self.closed = False
-        self.death_reason: str | None = None
-        self.sock.settimeout(60)
-        data = self.sock.recv(65536)
-        if not data:
-            raise SandboxUnavailable(f"the zygote exited during start-up (code {self.proc.wait()})")
-        self.info = json.loads(data)
-        self.sock.settimeout(None)
-        self.reader = threading.Thread(target=self._read_loop, name="grader-zygote", daemon=True)
-        self.reader.start()
-
-    def _read_loop(self) -> None:
-        try:
-            while True:
-                data, fds, _flags, _addr = socket.recv_fds(self.sock, 65536, 4)
-                if not data:
-                    break
-                msg = json.loads(data)
-                op = msg.get("op")
-                if op == "exited":
-                    with self.lock:
-                        slot = self.exits.pop(msg["pid"], None)
-                    if slot is not None:
-                        slot.status, slot.cpu = msg["status"], msg["cpu"]
-                        slot.event.set()
-                    continue
-                with self.lock:
-                    waiter = self.pending.pop(msg.get("id"), None)
-                    if op == "forked" and len(fds) == 3:
-                        slot = _Exit()
-                        self.exits[msg["pid"]] = slot
-                        result: Any = _Forked(msg["pid"], fds[0], fds[1], fds[2], slot)
-                    else:
-                        for fd in fds:
-                            os.close(fd)
-                        result = SandboxUnavailable(f"fork failed: {msg.get('error', msg)}")
-                if waiter is None:
-                    if isinstance(result, _Forked):
-                        _kill_and_close(result)
-                    continue
-                waiter[1] = result
-                waiter[0].set()
-        except OSError as e:
-            self.death_reason = f"zygote channel error: {e}"
-        finally:
-            with self.lock:
-                self.closed = True
-                self.death_reason = self.death_reason or "the zygote exited"
-                for waiter in self.pending.values():
-                    waiter[1] = SandboxUnavailable(self.death_reason)
-                    waiter[0].set()
-                self.pending.clear()
-                for slot in self.exits.values():
-                    slot.event.set()
-
-    def fork(self, timeout: float = 10.0) -> _Forked:
-        event = threading.Event()
-        waiter: list = [event, None]
-        with self.lock:
-            if self.closed:
-                raise SandboxUnavailable(self.death_reason or "the zygote is not running")
-            req_id = next(self.ids)
-            self.pending[req_id] = waiter
-            self.sock.send(json.dumps({"op": "fork", "id": req_id}).encode())
-        if not event.wait(timeout):
-            with self.lock:
-                self.pending.pop(req_id, None)
-            raise SandboxUnavailable("the zygote did not answer a fork request")
-        if isinstance(waiter[1], Exception):
-            raise waiter[1]
-        return waiter[1]
-
-    def alive(self) -> bool:
-        return not self.closed and self.proc.poll() is None
-
-    def stop(self) -> None:
-        try:
-            self.sock.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-        self.sock.close()
-        try:
-            self.proc.wait(2)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-
-def _kill_and_close(forked: _Forked) -> None:
-    try:
-        signal.pidfd_send_signal(forked.pidfd, signal.SIGKILL)
-    except OSError:
-        pass
-    for fd in (forked.pidfd, forked.req_w, forked.resp_r):
-        try:
-            os.close(fd)
-        except OSError:
-            pass
 
 
 def _proc_status(pid: int) -> dict[str, str]:
@@ -215,7 +65,7 @@ class Session:
         self._grader = grader
         self._limits = grader.limits
         self._dead: StudentCodeError | None = None
-        self._forked: _Forked | None = None
+        self._forked: Forked | None = None
         self._killed_for_wall = False
         self._cpu = 0.0
         self.stdout = ""
@@ -262,7 +112,7 @@ class Session:
     def close(self) -> None:
         if self._forked is not None:
             self._cpu = max(self._cpu, self._read_cpu())
-            _kill_and_close(self._forked)
+            kill_and_close(self._forked)
             self._wall_end = time.monotonic()
             self._forked = None
             if self._dead is None:
@@ -367,7 +217,7 @@ class Session:
         self._dead = error
         if self._forked is not None:
             self._cpu = max(self._cpu, self._read_cpu())
-            _kill_and_close(self._forked)
+            kill_and_close(self._forked)
             self._wall_end = time.monotonic()
             slot = self._forked.exit
             self._forked = None
@@ -429,7 +279,7 @@ class Grader:
             log.warning("grader started with layers switched off for a test: %s", ", ".join(self._skip_layers))
         self._restart_lock = threading.Lock()
         self._lock = threading.Lock()
-        self._zygote: _Zygote | None = None
+        self._zygote: ZygoteClient | None = None
         self._layers: dict[str, bool] = {}
         self._reason: str | None = "not started"
         self._available = False
@@ -445,7 +295,7 @@ class Grader:
         with self._lock:
             self._stop_locked()
             try:
-                self._zygote = _Zygote(self.limits, self._skip_layers)
+                self._zygote = ZygoteClient(self.limits, self._skip_layers)
                 self._available = True  # provisional, so that the self-test can run sessions
                 self._reason = None
                 report = selftest.run(self)
@@ -518,7 +368,7 @@ class Grader:
         finally:
             self._restart_lock.release()
 
-    def _zygote_fork(self) -> _Forked:
+    def _zygote_fork(self) -> Forked:
         zygote = self._zygote
         if zygote is None or not self.available:
             raise SandboxUnavailable(self.status()["reason"] or "the grader is not available")

@@ -27,3 +27,13 @@ def quick_grader():
     assert g.available, g.status()
     yield g
     g.stop()
+
+
+@pytest.fixture
+def honest_neighbour(grader):
+    """Grades honest submissions in the background during a hostile test; all must be right."""
+    from .helpers import HonestNeighbour, honest_ok
+
+    with HonestNeighbour(grader) as n:
+        yield n
+    assert grader.available and honest_ok(grader)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 import threading
 import time
 
@@ -70,3 +71,17 @@ class HonestNeighbour:
         self._thread.join(10)
         assert self.done > 0, "the honest neighbour never finished a submission"
         assert not self.failures, self.failures
+
+
+def code(src: str) -> str:
+    return textwrap.dedent(src).lstrip()
+
+
+def refused(grader, src: str, fn: str = "f", *args) -> StudentCodeError:
+    """The attack must end as a student error (usually PermissionError inside the child)."""
+    return error_of(grader, code(src), fn, *args)
+
+
+def rss_kib() -> int:
+    with open("/proc/self/status") as f:
+        return int(next(line for line in f if line.startswith("VmRSS")).split()[1])

@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from server.grader import Grader, Limits, SandboxUnavailable, StudentCodeError
+from server.grader import Grader, Limits, SandboxUnavailable
 
 from .helpers import error_of, run
 
