@@ -153,6 +153,22 @@ def test_cannot_fork(grader):
     assert "PermissionError" in e.message
 
 
+def test_cannot_fork_with_raw_clone_vfork_or_clone3(grader):
+    v = run(grader, code("""
+        import ctypes, os
+        def f():
+            libc = ctypes.CDLL(None, use_errno=True)
+            out = []
+            for nr, args in ((56, (17, 0, 0, 0, 0)), (58, ()), (57, ()), (435, (0, 0))):  # clone(SIGCHLD), vfork, fork, clone3
+                r = libc.syscall(nr, *args)
+                if r == 0:
+                    os._exit(0)  # only reached if the call wrongly succeeded
+                out.append([r, ctypes.get_errno()])
+            return out
+    """))
+    assert v == [[-1, 1], [-1, 1], [-1, 1], [-1, 38]]  # EPERM, EPERM, EPERM, ENOSYS
+
+
 def test_cannot_start_2000_threads(grader):
     e = refused(grader, """
         import threading, time
