@@ -132,3 +132,14 @@ def test_instructor_token_is_generated_with_mode_0600(app_factory, tmp_path, mon
 def test_database_is_sqlite_in_wal_mode(client):
     with client.app.state.db.engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+
+
+def test_a_student_can_rename_without_losing_progress(client, student):
+    h = student["headers"]
+    client.get("/api/chapters/1", headers=h)
+    r = client.patch("/api/me", json={"name": "  Grace  "}, headers=h)
+    assert r.status_code == 200 and r.json()["name"] == "Grace"
+    me = client.get("/api/me", headers=h).json()
+    assert me["name"] == "Grace" and me["progress"]["chapters_opened"] == [1]
+    assert client.patch("/api/me", json={"name": "   "}, headers=h).status_code == 422
+    assert client.patch("/api/me", json={"name": "X"}).status_code == 401

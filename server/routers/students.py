@@ -63,6 +63,23 @@ def progress_of(db: Session, student_id: str) -> dict:
     return {"chapters_opened": opened, "sims_run": sims_run, "quizzes": quizzes, "labs": labs}
 
 
+class Rename(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=200)
+
+
+@router.patch("/me")
+def rename(body: Rename, student: Student = Depends(current_student),
+           db: Session = Depends(get_db)) -> dict:
+    """Change the caller's display name; progress is kept."""
+    name = body.name.strip()
+    if not name:
+        raise HTTPException(422, "name: give at least one visible character")
+    db.merge(student).name = name
+    db.commit()
+    return me(student=student, db=db) | {"name": name}
+
+
 @router.get("/me")
 def me(student: Student = Depends(current_student), db: Session = Depends(get_db)) -> dict:
     return {"id": student.id, "name": student.name, "email": student.email,
