@@ -1,6 +1,6 @@
 // The "reading as …" chip in the top bar, with an inline form to change the name.
 
-import { ApiError, ensureStudent, fetchJSON, onIdentity, storedName, token, DEFAULT_NAME } from "./api.js";
+import { fetchJSON, onIdentity, storedName, token, DEFAULT_NAME } from "./api.js";
 import { h } from "./dom.js";
 
 /** Render the identity chip into #identity; `getMe()` returns the latest /api/me or null. */
@@ -44,28 +44,10 @@ export function mountIdentity(el, getMe) {
   return render;
 }
 
-/**
- * Rename: PATCH /api/me where the server has it; otherwise a student with no progress yet
- * can simply start again under the new name.
- */
+/** Rename: PATCH /api/me keeps the student's progress under the new name. */
 export async function changeName(name, me) {
-  try {
-    await fetchJSON("/api/me", { method: "PATCH", body: { name } });
-    window.localStorage.setItem("lecture.name", name);
-    if (me) me.name = name;
-    return;
-  } catch (e) {
-    if (!(e instanceof ApiError) || ![404, 405].includes(e.status)) throw e;
-  }
-  const p = me?.progress;
-  const fresh = !p || (!p.chapters_opened?.length && !Object.keys(p.quizzes || {}).length &&
-                       !p.sims_run?.length && !Object.keys(p.labs || {}).length);
-  if (!fresh) {
-    throw new Error("Names can't be changed on this server once you have progress.");
-  }
-  window.localStorage.removeItem("lecture.token");
+  await fetchJSON("/api/me", { method: "PATCH", body: { name } });
   window.localStorage.setItem("lecture.name", name);
-  await ensureStudent(name);
   if (me) me.name = name;
 }
 
