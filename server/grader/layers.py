@@ -6,6 +6,8 @@ checks the important ones again from outside, through /proc). Order matters:
 1. fds: keep only the request pipe (fd 3) and the result pipe (fd 4); 0-2 become /dev/null.
 2. ``setsid`` (no controlling terminal: TIOCSTI needs one).
 3. new net/mount/ipc namespaces (as root directly; when not root, inside a new user namespace).
+   As root the zygote enters one empty net + ipc namespace at start-up that all children
+   share (see enter_shared_namespaces); the mount namespace is always per child.
 4. an empty root: a read-only, empty tmpfs becomes ``/`` through ``pivot_root`` in the new mount
    namespace (falling back to ``chroot`` into an empty root-owned directory). Every module the
    child may use was imported by the zygote before the fork, so the child needs no file at
@@ -110,6 +112,24 @@ def _seccomp_template() -> bytes:
     return _TEMPLATE[0]
 
 
+def enter_shared_namespaces(skip=()) -> list[str]:
+    """In the zygote, as root: one empty network and IPC namespace for all children.
+
+    Creating and tearing down a network namespace per child costs ~2 ms of kernel CPU.
+    Sharing one is as safe here: it holds no interface but a downed loopback, and a child can
+    create neither sockets nor SysV/POSIX IPC objects (seccomp), nor reach another domain's
+    abstract sockets (Landlock), so the children cannot use it to meet; the host's network
+    and IPC stay out of reach. When this fails (not root), each child unshares its own.
+    """
+    if os.geteuid() != 0:
+        return []
+    done = []
+    for name, flag in (("netns", CLONE_NEWNET), ("ipcns", CLONE_NEWIPC)):
+        if name not in skip and _libc.unshare(flag) == 0:
+            done.append(name)
+    return done
+
+
 def prepare() -> None:
     """Called in the zygote before any fork: everything that can be computed once."""
     try:
@@ -197,8 +217,11 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
     ns_flags = {"netns": CLONE_NEWNET, "mntns": CLONE_NEWNS, "ipcns": CLONE_NEWIPC}
     if not root:  # a user namespace is the ticket to the other namespaces
         step("userns", lambda: _check(_libc.unshare(CLONE_NEWUSER), "unshare(CLONE_NEWUSER)"))
+    shared = set(limits.get("shared_ns") or ()) - skip
     for name, flag in ns_flags.items():
-        if root or layers["userns"]:
+        if name in shared:
+            layers[name] = True  # entered once by the zygote, inherited (checked from outside)
+        elif root or layers["userns"]:
             step(name, lambda flag=flag: _check(_libc.unshare(flag), "unshare"))
         else:
             layers[name] = False

@@ -93,6 +93,7 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     gc.collect()
     gc.freeze()  # keep the collector away from pre-fork objects: fewer copy-on-write faults
 
+    limits["shared_ns"] = layers.enter_shared_namespaces(skip=limits.get("skip_layers") or ())
     ctrl = socket.socket(fileno=ctrl_fd)
     empty_root = tempfile.mkdtemp(prefix="grader-root-")
     os.chmod(empty_root, 0o555)
@@ -106,7 +107,7 @@ def main(ctrl_fd: int, limits_json: str) -> None:
 
     _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": _vm_size(),
                  "threads": len(os.listdir("/proc/self/task")), "landlock_abi": layers.landlock_abi(),
-                 "uid": os.geteuid()})
+                 "uid": os.geteuid(), "shared_ns": limits["shared_ns"]})
     try:
         while True:
             try:
