@@ -263,7 +263,7 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
 
     step("rlimits", set_rlimits)
     step("pdeathsig", lambda: _check(_libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0), "prctl"))
-    if os.getppid() == 1:  # the zygote died before we set it
+    if os.getppid() != limits.get("zygote_pid", os.getppid()):  # the zygote died before we set it
         os._exit(75)
     step("dumpable", lambda: _check(_libc.prctl(PR_SET_DUMPABLE, 0, 0, 0, 0), "prctl"))
     step("no_new_privs", lambda: _check(_libc.prctl(seccomp.PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), "prctl"))

@@ -93,6 +93,7 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     gc.collect()
     gc.freeze()  # keep the collector away from pre-fork objects: fewer copy-on-write faults
 
+    limits["zygote_pid"] = os.getpid()
     limits["shared_ns"] = layers.enter_shared_namespaces(skip=limits.get("skip_layers") or ())
     ctrl = socket.socket(fileno=ctrl_fd)
     empty_root = tempfile.mkdtemp(prefix="grader-root-")
