@@ -5,7 +5,20 @@
 
 import { clear, color, scale, polyline, dots, label, axes } from "../draw.js";
 
+const NARROW = 560;  // CSS px: below this the plots go under the field
+
 function layout(view) {
+  if (view.width < NARROW) {
+    const padL = 52, padR = 12, padT = 40;
+    const side = Math.min(view.width - padL - padR, view.height * 0.58);
+    const top = padT + side + 58, h = view.height - top - 48;
+    const w = (view.width - padL - padR - 56) / 2;
+    return {
+      field: { x: padL, y: padT, w: side, h: side },
+      acc: { x: padL, y: top, w, h },
+      dist: { x: padL + w + 56, y: top, w, h },
+    };
+  }
   const padL = 52, padT = 24, gap = 60, padR = 12, padB = 46;
   const side = Math.max(120, Math.min(view.height - padT - padB, (view.width - padL - gap - padR) * 0.58));
   const right = { x: padL + side + gap, w: view.width - padL - side - gap - padR };
@@ -23,7 +36,7 @@ function miniPlot(ctx, rect, values, { lo, hi, stroke, ylabel, refLine, refLabel
   axes(ctx, rect, x, y, { ylabel, yticks: [lo, (lo + hi) / 2, hi].map((v) => +v.toPrecision(2)) });
   if (refLine !== undefined) {
     polyline(ctx, [[rect.x, y(refLine)], [rect.x + rect.w, y(refLine)]], { stroke: color("muted"), width: 1, dash: [4, 4] });
-    if (refLabel) label(ctx, refLabel, rect.x + rect.w - 4, y(refLine) - 5, { align: "right", fill: color("muted") });
+    if (refLabel) label(ctx, refLabel, rect.x + rect.w - 4, y(refLine) + 14, { align: "right", fill: color("muted") });
   }
   const pts = values.map((v, i) => [x(i + 1), y(Math.max(lo, Math.min(hi, v)))]);
   polyline(ctx, pts, { stroke, width: 2 });
@@ -31,7 +44,9 @@ function miniPlot(ctx, rect, values, { lo, hi, stroke, ylabel, refLine, refLabel
 }
 
 export default {
-  aspect: 16 / 9,
+  get aspect() {
+    return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.62 : 16 / 9;
+  },
   buttons: [
     { label: "Train D", command: "train_d", args: {} },
     { label: "Policy step", command: "policy_step", args: {} },
@@ -62,7 +77,9 @@ export default {
           const px = sx(s0 + (j / (n - 1)) * (s1 - s0)) - cw / 2;
           const py = sy(a0 + (i / (n - 1)) * (a1 - a0)) - ch / 2;
           ctx.fillStyle = p >= 0.5 ? color("teal", 0.1 + 0.5 * (p - 0.5)) : color("warm", 0.1 + 0.5 * (0.5 - p));
-          ctx.fillRect(Math.max(L.field.x, px), Math.max(L.field.y, py), cw + 0.5, ch + 0.5);
+          const x0 = Math.max(L.field.x, px), x1 = Math.min(L.field.x + L.field.w, px + cw);
+          const y0 = Math.max(L.field.y, py), y1 = Math.min(L.field.y + L.field.h, py + ch);
+          ctx.fillRect(x0, y0, x1 - x0 + 0.5, y1 - y0 + 0.5);
         }
       }
       ctx.restore();
@@ -72,8 +89,10 @@ export default {
     if (st) {
       const inside = st.policy.filter(([s, a]) => s >= s0 && s <= s1 && a >= a0 && a <= a1);
       dots(ctx, inside.map(([s, a]) => [sx(s), sy(a)]), { fill: color("warm"), r: 3, alpha: 0.85 });
+      const narrow = view.width < NARROW;
       const note = st.d_trained ? "shading: D(s, a) — teal = \"expert\", warm = \"policy\"" : "D not trained yet";
-      label(ctx, `round ${st.round} · ${note}`, L.field.x, L.field.y - 8, { weight: 600 });
+      label(ctx, `round ${st.round}`, L.field.x - (narrow ? 40 : 0), L.field.y - (narrow ? 26 : 8), { weight: 600 });
+      label(ctx, note, L.field.x + (narrow ? -40 : 70), L.field.y - 8, { fill: color("muted") });
     }
 
     // accuracy and distance over rounds
@@ -84,6 +103,9 @@ export default {
     const dmax = Math.max(0.1, ...dist);
     miniPlot(ctx, L.dist, dist, { lo: 0, hi: +dmax.toPrecision(2), stroke: color("warm"), ylabel: "distance", rounds });
     label(ctx, "round", L.dist.x + L.dist.w / 2, L.dist.y + L.dist.h + 32, { align: "center", weight: 600 });
+    if (view.width < NARROW) {
+      label(ctx, "round", L.acc.x + L.acc.w / 2, L.acc.y + L.acc.h + 32, { align: "center", weight: 600 });
+    }
   },
 
   status(view) {

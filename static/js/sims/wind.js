@@ -5,9 +5,12 @@
 
 import { clear, color, scale, polyline, dots, label, axes } from "../draw.js";
 
+const NARROW = 560;  // CSS px: below this the canvas gets taller and the panels narrower
+
 function layout(view) {
-  const padL = 52, padR = 12, padT = 24, gap = 18;
-  const arrowW = Math.max(86, Math.min(150, view.width * 0.2));
+  const narrow = view.width < NARROW;
+  const padL = 52, padR = 12, padT = narrow ? 40 : 24, gap = narrow ? 10 : 18;
+  const arrowW = narrow ? 92 : Math.max(86, Math.min(150, view.width * 0.2));
   const plotW = view.width - padL - padR - arrowW - gap;
   const trackH = Math.round((view.height - padT) * 0.56);
   const errTop = padT + trackH + 34;
@@ -38,7 +41,9 @@ function arrow(ctx, x, y0, y1, stroke, width) {
 }
 
 export default {
-  aspect: 16 / 10,
+  get aspect() {
+    return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.9 : 16 / 10;
+  },
   legend: [
     { color: "warm", label: "robot (student: sees only its history)" },
     { color: "teal", label: "teacher's ghost (told the wind)" },
@@ -60,7 +65,7 @@ export default {
     const ty = scale([-lat, lat], [L.track.y + L.track.h, L.track.y]);
     axes(ctx, L.track, tx, ty, { ylabel: "offset", yticks: [-lat, -lat / 2, 0, lat / 2, lat], xticks: [] });
     polyline(ctx, [[tx(0), ty(0)], [tx(T), ty(0)]], { stroke: color("ink"), width: 1.5, dash: [8, 6], alpha: 0.8 });
-    label(ctx, "centre line", L.track.x + 6, ty(0) - 6, { fill: color("muted") });
+    label(ctx, "centre line", L.track.x + 6, ty(-lat) - 6, { fill: color("muted") });
     const clamp = (v) => Math.max(-lat, Math.min(lat, v));
     polyline(ctx, frames.map((f) => [tx(f.t * dt), ty(clamp(f.ghost))]), { stroke: color("teal"), width: 2, alpha: 0.9 });
     polyline(ctx, frames.map((f) => [tx(f.t * dt), ty(clamp(f.x))]), { stroke: color("warm"), width: 2.5 });
@@ -68,20 +73,22 @@ export default {
       dots(ctx, [[tx(st.t * dt), ty(clamp(st.ghost))]], { fill: color("teal"), r: 5, stroke: color("card") });
       dots(ctx, [[tx(st.t * dt), ty(clamp(st.x))]], { fill: color("warm"), r: 7, stroke: color("card") });
       const who = st.student === "memoryless" ? "memoryless student" : `history student (last ${scene.history || 50} steps)`;
-      label(ctx, `${who} · t = ${(st.t * dt).toFixed(1)} s`, L.track.x, L.track.y - 8, { weight: 600 });
+      const narrow = view.width < NARROW;
+      label(ctx, `${who} · t = ${(st.t * dt).toFixed(1)} s`, L.track.x - (narrow ? 40 : 0),
+        L.track.y - (narrow ? 26 : 8), { weight: 600 });
     }
 
     // ---- wind arrows: true wind vs the student's estimate ----
     const A = L.arrows;
-    const ay = scale([-wmax, wmax], [A.y + A.h - 18, A.y + 18]);
+    const ay = scale([-wmax, wmax], [A.y + A.h - 12, A.y + 26]);
     ctx.save();
     ctx.strokeStyle = color("line");
     ctx.strokeRect(A.x + 0.5, A.y + 0.5, A.w - 1, A.h - 1);
     ctx.restore();
     polyline(ctx, [[A.x + 6, ay(0)], [A.x + A.w - 6, ay(0)]], { stroke: color("muted"), width: 1, dash: [3, 4] });
-    label(ctx, "wind", A.x + A.w / 2, A.y - 8, { align: "center", weight: 600 });
+    label(ctx, "wind", A.x + A.w / 2, A.y + 14, { align: "center", weight: 600 });
     if (st) {
-      const xTrue = A.x + A.w * 0.3, xEst = A.x + A.w * 0.7;
+      const xTrue = A.x + A.w * 0.27, xEst = A.x + A.w * 0.73;
       arrow(ctx, xTrue, ay(0), ay(st.wind), color("teal"), 5);
       arrow(ctx, xEst, ay(0), ay(Math.max(-wmax, Math.min(wmax, st.estimate))), color("warm"), 5);
       label(ctx, "true", xTrue, A.y + A.h + 14, { align: "center", fill: color("teal"), weight: 600 });
