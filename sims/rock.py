@@ -197,6 +197,7 @@ class Drive:
         self.k = 0
         self.y = cfg.start_spread * rng.standard_normal(n)
         self.crashed = np.zeros(n, bool)
+        self.stopped_at = np.full(n, -1)      # the step at which each crashed car hit the rock
         self.plan = np.zeros((n, cfg.horizon))
         self.commands = np.zeros((n, cfg.steps))
 
@@ -214,7 +215,9 @@ class Drive:
         y = move(self.y, u, self.rng, c)
         self.y = np.where(self.crashed, self.y, y)       # a crashed car stays where it hit
         self.k += 1
-        self.crashed |= hits_rock(self.k, self.y, c)
+        hit = ~self.crashed & hits_rock(self.k, self.y, c)
+        self.stopped_at[hit] = self.k
+        self.crashed |= hit
 
     def planned_path(self) -> np.ndarray:
         """(n, m): where the rest of the current plan would take each car (noise-free)."""
@@ -330,6 +333,7 @@ class RockSim(Sim):
         return {
             "step": d.k, "y": [round(float(v), 4) for v in d.y],
             "crashed": [bool(v) for v in d.crashed],
+            "at": [int(v) if v >= 0 else d.k for v in d.stopped_at],
             "plan": [[round(float(v), 3) for v in row] for row in plan],
             "replanned": d.k % self.cfg.execute == 0,
             "policy": self.running,

@@ -8,7 +8,7 @@ import { clear, color, scale, axes, polyline, polygon, dots, label } from "../dr
 const X_RANGE = [-2, 2];          // candidates start as N(0, 1) noise, so look wider than [−1, 1]
 
 function layout(view) {
-  const padL = 48, padR = 16, padT = 28, gap = 40, padB = 48;
+  const padL = 60, padR = 16, padT = 28, gap = 44, padB = 48;
   const w = view.width - padL - padR;
   const avail = view.height - padT - gap - padB;
   const topH = Math.max(40, avail * 0.55);
@@ -29,7 +29,7 @@ function batchFrames(view) {
 const clampX = (v) => Math.max(X_RANGE[0], Math.min(X_RANGE[1], v));
 
 export default {
-  aspect: 4 / 3,
+  aspect: 1,
   buttons: [{ label: "Sample", command: "sample", args: {} }],
   stateCommands: ["sample"],
   legend: [
@@ -66,15 +66,16 @@ export default {
       for (let i = 0; i < n; i++) {
         const pts = frames.filter((f) => f.candidates.length === n)
           .map((f) => [x(clampX(f.candidates[i])), yStep(f.step)]);
-        polyline(ctx, pts, { stroke: color("warm"), width: 1.5, alpha: 0.55 });
+        polyline(ctx, pts, { stroke: color("warm"), width: 1.2, alpha: 0.4 });
       }
     }
     if (st) {
       dots(ctx, st.candidates.map((v) => [x(clampX(v)), yStep(st.step)]),
         { fill: color("warm"), r: 4, stroke: color("card") });
-      const where = st.landed ? `landed after ${st.steps} steps` : `step ${st.step} / ${st.steps}`;
+      const narrow = view.width < 480;
+      const where = st.landed ? (narrow ? "landed" : `landed after ${st.steps} steps`) : `step ${st.step} / ${st.steps}`;
       label(ctx, `${st.sampler.toUpperCase()} · ${where}`, top.x, top.y - 10, { weight: 600 });
-      if (!st.landed) {
+      if (!st.landed && !narrow) {
         label(ctx, `noise level √(1−ᾱ) = ${st.noise_level.toFixed(2)}`, top.x + top.w, top.y - 10,
           { fill: color("muted"), align: "right" });
       }
@@ -86,7 +87,8 @@ export default {
     const dmax = Math.max(1e-9, ...dens);
     const yD = scale([0, dmax * 1.1], [bottom.y + bottom.h, bottom.y]);
     axes(ctx, bottom, x, yD, {
-      xlabel: "action (normalised steering; peaks at ±18°)", yticks: [0],
+      xlabel: view.width < 480 ? "action (normalised steering)" : "action (normalised steering; peaks at ±18°)",
+      yticks: [0],
       xticks: [-2, -1, -0.6, 0, 0.6, 1, 2], grid: false,
     });
     // outside the steering range: shaded
@@ -113,8 +115,10 @@ export default {
       dots(ctx, pts, { fill: color("warm"), r: 4, stroke: color("card") });
       const t = st.tally || {};
       if (t.total) {
-        label(ctx, `so far: ${t.left} left · ${t.right} right · ${t.valley} in the valley (of ${t.total})`,
-          bottom.x + bottom.w, bottom.y + 14, { fill: color("muted"), align: "right" });
+        const text = view.width < 480 ? `so far: ${t.left} L · ${t.right} R · ${t.valley} valley`
+          : `landed so far: ${t.left} left · ${t.right} right · ${t.valley} in the valley (of ${t.total})`;
+        label(ctx, text,
+          bottom.x, bottom.y - 10, { fill: color("muted") });
       }
     }
   },
@@ -134,12 +138,12 @@ export default {
       names[k] || k, k === "mean" ? "—" : String(m.steps), pct(m.near_mode_fraction),
       pct(m.valley_fraction), pct(m.left_fraction), pct(m.right_fraction),
     ]);
-    rows.unshift([`Your setting (${String(data.sampler).toUpperCase()})`, String(data.steps),
+    rows.unshift([`Your ${String(data.sampler).toUpperCase()}`, String(data.steps),
       pct(data.near_mode_fraction), pct(data.valley_fraction), pct(data.left_fraction),
       pct(data.right_fraction)]);
     return {
-      caption: `${data.samples} samples each · near a peak = within 0.2 · valley = |a| < 0.2`,
-      columns: ["", "steps", "near a peak", "in the valley", "left", "right"],
+      caption: `${data.samples} samples each; near a peak: within 0.2; valley: |a| < 0.2`,
+      columns: ["", "steps", "near a peak", "valley", "left", "right"],
       rows,
     };
   },

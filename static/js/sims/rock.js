@@ -20,7 +20,8 @@ function roundRect(ctx, x, y, w, h, r) {
 }
 
 export default {
-  aspect: 16 / 9,
+  aspect: 3 / 2,
+  evaluate: { label: "Run 200 cars", args: { episodes: 200 } },
   legend: [
     { color: "teal", label: "demonstrations (left and right)" },
     { color: "warm", label: "cars driven by the policy" },
@@ -76,8 +77,9 @@ export default {
     const st = view.state;
     if (st) {
       const frames = (view.frames || []).filter((f) => f.y && f.y.length === st.y.length && f.step <= st.step);
+      const at = st.at || st.y.map(() => st.step);
       for (let i = 0; i < st.y.length; i++) {
-        const trail = frames.map((f) => [sx(f.step), sy(f.y[i])]);
+        const trail = frames.filter((f) => f.step <= at[i]).map((f) => [sx(f.step), sy(f.y[i])]);
         polyline(ctx, trail, { stroke: color("warm"), width: 2.5, alpha: 0.85 });
         const plan = (st.plan || [])[i] || [];
         if (plan.length && !st.crashed[i]) {
@@ -85,7 +87,7 @@ export default {
           polyline(ctx, pts, { stroke: color("warm"), width: 1.5, dash: [4, 4], alpha: 0.8 });
         }
       }
-      const live = st.y.map((v, i) => [sx(st.step), sy(v), st.crashed[i]]);
+      const live = st.y.map((v, i) => [sx(at[i]), sy(v), st.crashed[i]]);
       dots(ctx, live.filter((c) => !c[2]).map(([x, y]) => [x, y]), { fill: color("warm"), r: 6, stroke: color("card") });
       for (const [x, y, crashed] of live) {
         if (!crashed) continue;
@@ -99,8 +101,10 @@ export default {
         ctx.restore();
       }
       const crashed = st.crashed.filter(Boolean).length;
-      const name = st.policy === "mean" ? "mean regression (MSE)" : "multimodal (diffusion)";
-      label(ctx, `${name} · step ${st.step} / ${steps} · crashed ${crashed} of ${st.y.length}`,
+      const narrow = view.width < 480;
+      const name = st.policy === "mean" ? (narrow ? "MSE" : "mean regression (MSE)")
+        : (narrow ? "mixture" : "multimodal (mixture density net)");
+      label(ctx, `${name} · step ${st.step}/${steps} · crashed ${crashed}/${st.y.length}`,
         r.x, r.y - 8, { weight: 600 });
     }
 
@@ -119,16 +123,16 @@ export default {
 
   evaluateTable(data) {
     const pct = (v) => `${(100 * v).toFixed(1)} %`;
-    const names = { mean: "Mean regression (MSE)", multimodal: "Multimodal (diffusion)" };
+    const names = { mean: "Mean regression (MSE)", multimodal: "Multimodal (mixture density net)" };
     const rows = Object.entries(data.methods || {}).map(([k, m]) => [
       names[k] || k, pct(m.crash_rate), pct(m.left_fraction), pct(m.right_fraction),
     ]);
     const [lo, hi] = data.demo_modes || [0, 0];
     const fmt = (v) => (v >= 0 ? "+" : "") + v.toFixed(2);
     return {
-      caption: `${data.episodes} cars each · mean regression's steering at the rock ${fmt(data.mean_action_at_rock)}` +
-        ` vs the demonstrated swerves ${fmt(lo)} / ${fmt(hi)}`,
-      columns: ["", "crashed", "passed left", "passed right"],
+      caption: `${data.episodes} cars each. Steering at the rock: mean regression ${fmt(data.mean_action_at_rock)},` +
+        ` the demos ${fmt(lo)} / ${fmt(hi)}`,
+      columns: ["", "crashed", "left", "right"],
       rows,
     };
   },
