@@ -46,7 +46,7 @@ class Forked(NamedTuple):
 class ZygoteClient:
     """The parent's end of the control socket, with one reader thread."""
 
-    def __init__(self, limits: Limits, skip_layers: tuple[str, ...] = ()):
+    def __init__(self, limits: Limits, skip_layers: tuple[str, ...] = (), zygote_uid: int | None = None):
         self.limits = limits
         parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         package_dir = str(Path(__file__).resolve().parent)
@@ -56,7 +56,8 @@ class ZygoteClient:
 
         self.proc = subprocess.Popen(
             [sys.executable, "-I", "-c", BOOT, package_dir, str(child_sock.fileno()),
-             json.dumps({**dataclasses.asdict(limits), "skip_layers": list(skip_layers)})],
+             json.dumps({**dataclasses.asdict(limits), "skip_layers": list(skip_layers),
+                         "zygote_uid": zygote_uid})],
             pass_fds=[child_sock.fileno()], env=env, cwd="/", stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL, start_new_session=True,
         )
@@ -152,6 +153,12 @@ class ZygoteClient:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+        root = self.info.get("empty_root")
+        if isinstance(root, str) and os.path.basename(root).startswith("grader-root-"):
+            try:
+                os.rmdir(root)  # the zygote may have been killed before removing it
+            except OSError:
+                pass
 
 
 def kill_and_close(forked: Forked) -> None:

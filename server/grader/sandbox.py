@@ -269,12 +269,13 @@ class Grader:
     """Owns the zygote. Thread-safe: many sessions may run at once."""
 
     def __init__(self, limits: Limits | None = None, dev_mode: bool = False, *,
-                 _test_skip_layers: tuple[str, ...] = ()):
+                 _test_skip_layers: tuple[str, ...] = (), _test_zygote_uid: int | None = None):
         self.limits = limits or Limits()
         self.dev_mode = dev_mode
         # Tests only: make the child skip some layers, to prove that the grader then fails
         # closed (or, for optional layers, falls back). Never set by the app.
         self._skip_layers = tuple(_test_skip_layers)
+        self._zygote_uid = _test_zygote_uid  # tests only: an unprivileged zygote
         if self._skip_layers:
             log.warning("grader started with layers switched off for a test: %s", ", ".join(self._skip_layers))
         self._restart_lock = threading.Lock()
@@ -295,7 +296,7 @@ class Grader:
         with self._lock:
             self._stop_locked()
             try:
-                self._zygote = ZygoteClient(self.limits, self._skip_layers)
+                self._zygote = ZygoteClient(self.limits, self._skip_layers, self._zygote_uid)
                 self._available = True  # provisional, so that the self-test can run sessions
                 self._reason = None
                 report = selftest.run(self)

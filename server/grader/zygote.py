@@ -93,11 +93,16 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     gc.collect()
     gc.freeze()  # keep the collector away from pre-fork objects: fewer copy-on-write faults
 
+    empty_root = tempfile.mkdtemp(prefix="grader-root-")
+    os.chmod(empty_root, 0o555)
+    test_uid = limits.get("zygote_uid")
+    if test_uid is not None:  # tests only: behave like a grader started by an unprivileged user
+        os.setgroups([])
+        os.setresgid(test_uid, test_uid, test_uid)
+        os.setresuid(test_uid, test_uid, test_uid)
     limits["zygote_pid"] = os.getpid()
     limits["shared_ns"] = layers.enter_shared_namespaces(skip=limits.get("skip_layers") or ())
     ctrl = socket.socket(fileno=ctrl_fd)
-    empty_root = tempfile.mkdtemp(prefix="grader-root-")
-    os.chmod(empty_root, 0o555)
 
     wake_r, wake_w = os.pipe()
     os.set_blocking(wake_r, False)
@@ -108,7 +113,7 @@ def main(ctrl_fd: int, limits_json: str) -> None:
 
     _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": _vm_size(),
                  "threads": len(os.listdir("/proc/self/task")), "landlock_abi": layers.landlock_abi(),
-                 "uid": os.geteuid(), "shared_ns": limits["shared_ns"]})
+                 "uid": os.geteuid(), "shared_ns": limits["shared_ns"], "empty_root": empty_root})
     try:
         while True:
             try:

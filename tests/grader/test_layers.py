@@ -87,3 +87,30 @@ def test_without_namespaces_cannot_kill_or_fork(container_like):
 
 def test_without_namespaces_infinite_loop_still_ends(container_like):
     assert error_of(container_like, "def f():\n    while True:\n        pass\n").kind == "timeout"
+
+
+@pytest.fixture(scope="module")
+def unprivileged():
+    """A zygote that is not root (as on a developer's machine): user namespace first."""
+    g = Grader(limits=Limits(cpu_seconds=1, wall_seconds=1.0), _test_zygote_uid=65534)
+    g.start()
+    yield g
+    g.stop()
+
+
+def test_unprivileged_grader_has_every_layer(unprivileged):
+    status = unprivileged.status()
+    assert status["available"], status
+    assert all(status["layers"].values()), status["layers"]
+
+
+def test_unprivileged_cannot_read_write_connect_or_kill(unprivileged, tmp_path):
+    secret = tmp_path / "tests.py"
+    secret.write_text("EXPECTED = 42\n")
+    os.chmod(tmp_path, 0o777)
+    for src in (f"open({str(secret)!r}).read()", f"open({str(tmp_path / 'new')!r}, 'w')",
+                "__import__('socket').create_connection(('127.0.0.1', 22))", "__import__('os').kill(-1, 9)",
+                "__import__('os').fork()"):
+        e = error_of(unprivileged, f"def f():\n    return {src}\n")
+        assert e.kind == "exception", (src, e)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tests.py"]
