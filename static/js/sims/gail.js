@@ -47,6 +47,8 @@ export default {
   get aspect() {
     return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.62 : 16 / 9;
   },
+  evaluate: { label: "Run 30 rounds", args: { rounds: 30 } },
+  fps: 5,  // one adversarial round per frame: slow enough to watch the clouds merge
   buttons: [
     { label: "Train D", command: "train_d", args: {} },
     { label: "Policy step", command: "policy_step", args: {} },

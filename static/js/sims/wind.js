@@ -44,6 +44,7 @@ export default {
   get aspect() {
     return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.9 : 16 / 10;
   },
+  evaluate: { label: "Run 200 episodes", args: { episodes: 200 } },
   legend: [
     { color: "warm", label: "robot (student: sees only its history)" },
     { color: "teal", label: "teacher's ghost (told the wind)" },
