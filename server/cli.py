@@ -3,9 +3,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
+
+# Small matrices, many sessions: BLAS threads only contend with each other on a 2-core host
+# (and the grader's zygote must be single-threaded). Set before numpy is first imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 
 def _serve(args: argparse.Namespace) -> int:
