@@ -213,7 +213,7 @@ class DenoiseSim(Sim):
     def state(self) -> dict:
         t = int(self.timesteps[self.k]) if not self.landed else -1
         return {
-            "candidates": [round(float(v), 4) for v in self.x[:, 0]],
+            "candidates": np.round(self.x[:, 0], 4).tolist(),
             "step": self.k, "steps": len(self.timesteps), "t": t,
             "noise_level": round(float(np.sqrt(1 - self.schedule.alphas_cumprod[t])), 4)
             if t >= 0 else 0.0,

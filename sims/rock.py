@@ -331,10 +331,10 @@ class RockSim(Sim):
         d = self.drive
         plan = d.planned_path()
         return {
-            "step": d.k, "y": [round(float(v), 4) for v in d.y],
-            "crashed": [bool(v) for v in d.crashed],
-            "at": [int(v) if v >= 0 else d.k for v in d.stopped_at],
-            "plan": [[round(float(v), 3) for v in row] for row in plan],
+            "step": d.k, "y": np.round(d.y, 4).tolist(),
+            "crashed": d.crashed.tolist(),
+            "at": np.where(d.stopped_at >= 0, d.stopped_at, d.k).tolist(),
+            "plan": np.round(plan, 3).tolist(),
             "replanned": d.k % self.cfg.execute == 0,
             "policy": self.running,
         }
