@@ -24,6 +24,12 @@ Choices worth knowing:
   tests are never in the memory the children copy.
 * seccomp is a hand-assembled BPF allow-list (x86-64; no libseccomp needed). Other
   architectures are killed; on a non-x86-64 host the layer is missing and the grader refuses.
+* ``Grader(warm_children=2)`` keeps two pristine, already confined children waiting for code,
+  so fork + confinement (~5 ms) leave the critical path when the machine has slack. A child
+  serves exactly one submission and is then killed; none is reused.
+* As root, the zygote enters one empty net + ipc namespace that all children share (a network
+  namespace per child costs ~2 ms of kernel CPU); seccomp leaves children no way to use a
+  shared namespace to meet. Mount and user namespaces are per child.
 * Required layers (else refuse, unless dev_mode): closed fds, setsid, uid drop, rlimits,
   no_new_privs, Landlock, seccomp, single-threaded zygote. Namespaces and the empty root are
   defence in depth and may be absent (e.g. in a container); status() lists what is active.

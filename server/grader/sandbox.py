@@ -7,6 +7,7 @@ re-checks the key layers of every child from outside through /proc before sendin
 
 from __future__ import annotations
 
+import collections
 import logging
 import os
 import signal
@@ -85,19 +86,13 @@ class Session:
     def __enter__(self) -> "Session":
         self._start = time.monotonic()
         self._deadline = self._start + self._limits.wall_seconds
-        self._forked = self._grader._zygote_fork()
+        ready = self._grader._take_warm() if self._vet else None
+        if ready is None:
+            ready = self._grader._ready_child(self._deadline, vet=self._vet)
+        self._forked, hello = ready
         try:
-            os.set_blocking(self._forked.req_w, False)
-            try:
-                hello = self._read()  # our code only so far: a failure here is the sandbox's
-            except StudentCodeError as e:
-                raise SandboxUnavailable(f"the sandboxed child did not start: {e.message}") from None
-            if not isinstance(hello, dict) or hello.get("op") != "hello":
-                raise SandboxUnavailable("the child did not start properly")
             self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
             self.layer_errors = dict(hello.get("errors", {}))
-            if self._vet:
-                self._grader._vet_child(self._forked.pid, self.layers, self.layer_errors)
             self._send({"op": "load", "code": self._code})
             reply = self._reply("loading your code")
             self.functions = [f for f in reply.get("functions", []) if isinstance(f, str)][:1000]
@@ -268,10 +263,18 @@ class Session:
 class Grader:
     """Owns the zygote. Thread-safe: many sessions may run at once."""
 
-    def __init__(self, limits: Limits | None = None, dev_mode: bool = False, *,
+    def __init__(self, limits: Limits | None = None, dev_mode: bool = False, *, warm_children: int = 2,
                  _test_skip_layers: tuple[str, ...] = (), _test_zygote_uid: int | None = None):
         self.limits = limits or Limits()
         self.dev_mode = dev_mode
+        # Pristine, already confined children waiting for code: fork and confinement (~5 ms)
+        # then happen off the critical path whenever the machine has a moment to spare. Each
+        # submission still gets its own child; none is ever reused.
+        self.warm_children = max(0, int(warm_children))
+        self._warm: collections.deque = collections.deque()
+        self._warm_wakeup = threading.Event()
+        self._warm_stop = threading.Event()
+        self._warm_thread: threading.Thread | None = None
         # Tests only: make the child skip some layers, to prove that the grader then fails
         # closed (or, for optional layers, falls back). Never set by the app.
         self._skip_layers = tuple(_test_skip_layers)
@@ -317,6 +320,11 @@ class Grader:
                         log.error("grader unavailable: %s", self._reason)
                 else:
                     log.info("grader ready: layers %s", ", ".join(k for k, v in self._layers.items() if v))
+                if self._available and self.warm_children:
+                    self._warm_stop.clear()
+                    self._warm_thread = threading.Thread(target=self._keep_warm, args=(self._zygote,),
+                                                         name="grader-warm", daemon=True)
+                    self._warm_thread.start()
             except Exception as e:  # fail closed, never raise to the app
                 self._available = False
                 self._reason = f"grader start-up failed: {type(e).__name__}: {e}"
@@ -329,6 +337,13 @@ class Grader:
             self._reason = "stopped"
 
     def _stop_locked(self) -> None:
+        self._warm_stop.set()
+        self._warm_wakeup.set()
+        if self._warm_thread is not None:
+            self._warm_thread.join(15)
+            self._warm_thread = None
+        while self._warm:
+            kill_and_close(self._warm.popleft()[1][0])
         if self._zygote is not None:
             self._zygote.stop()
             self._zygote = None
@@ -368,6 +383,57 @@ class Grader:
             self.start()
         finally:
             self._restart_lock.release()
+
+    def _ready_child(self, deadline: float, vet: bool = True) -> tuple[Forked, dict]:
+        """Fork a child and wait until it is confined and has said hello (our code only)."""
+        forked = self._zygote_fork()
+        try:
+            os.set_blocking(forked.req_w, False)
+            try:
+                hello = protocol.loads(protocol.read_frame(forked.resp_r, self.limits.frame_bytes, deadline))
+            except protocol.Timeout:
+                raise SandboxUnavailable("the sandboxed child did not start in time") from None
+            except (protocol.ProtocolError, protocol.Closed, OSError):
+                forked.exit.event.wait(1.0)
+                raise SandboxUnavailable(f"the sandboxed child did not start (wait status {forked.exit.status})") from None
+            if not isinstance(hello, dict) or hello.get("op") != "hello":
+                raise SandboxUnavailable("the child did not start properly")
+            if vet:
+                self._vet_child(forked.pid, dict(hello.get("layers", {})), dict(hello.get("errors", {})))
+        except BaseException:
+            kill_and_close(forked)
+            raise
+        return forked, hello
+
+    def _take_warm(self) -> tuple[Forked, dict] | None:
+        zygote = self._zygote
+        while True:
+            try:
+                owner, ready = self._warm.popleft()
+            except IndexError:
+                ready = None
+                break
+            if owner is zygote and not ready[0].exit.event.is_set():
+                break
+            kill_and_close(ready[0])  # from a zygote that is gone, or died waiting
+        self._warm_wakeup.set()
+        return ready
+
+    def _keep_warm(self, zygote) -> None:
+        while not self._warm_stop.is_set():
+            if len(self._warm) < self.warm_children and zygote is self._zygote and zygote.alive():
+                try:
+                    ready = self._ready_child(time.monotonic() + 10)
+                except Exception:  # noqa: BLE001 - sessions fork on demand meanwhile
+                    self._warm_stop.wait(0.5)
+                    continue
+                if self._warm_stop.is_set():
+                    kill_and_close(ready[0])
+                    return
+                self._warm.append((zygote, ready))
+            else:
+                self._warm_wakeup.wait(1.0)
+                self._warm_wakeup.clear()
 
     def _zygote_fork(self) -> Forked:
         zygote = self._zygote

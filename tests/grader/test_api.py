@@ -223,10 +223,29 @@ def test_no_fd_or_zombie_leaks(grader):
         except StudentCodeError:
             pass
     time.sleep(0.3)
-    assert len(os.listdir("/proc/self/fd")) <= before
+    warm = [entry[1][0].pid for entry in list(grader._warm)]
+    assert len(os.listdir("/proc/self/fd")) <= before + 3 * grader.warm_children
     zygote = grader._zygote.proc.pid
-    children = open(f"/proc/{zygote}/task/{zygote}/children").read().split()
-    assert children == []  # every child killed and reaped
+    children = [int(c) for c in open(f"/proc/{zygote}/task/{zygote}/children").read().split()]
+    assert set(children) <= set(warm)  # every used child killed and reaped; only the warm ones wait
+
+
+def test_warm_children_are_used_once_and_replaced(grader):
+    time.sleep(0.2)
+    pids = []
+    for _ in range(4):
+        with grader.session("import os\ndef f():\n    return os.getpid()\n") as child:
+            pids.append(child.call("f"))
+    assert len(set(pids)) == 4  # never the same process twice
+
+
+def test_without_warm_children_sessions_still_work():
+    g = Grader(warm_children=0)
+    g.start()
+    try:
+        assert run(g, "def f():\n    return 2\n") == 2 and not g._warm
+    finally:
+        g.stop()
 
 
 def test_stopping_mid_submission_is_unavailable_not_the_students_fault():
