@@ -84,11 +84,18 @@ class Session:
     # ---------------------------------------------------------------- lifecycle
 
     def __enter__(self) -> "Session":
+        if not self._grader._slots.acquire(timeout=self._limits.wall_seconds):
+            raise SandboxUnavailable("the grader is busy: too many submissions at once")
+        self._slot_held = True
         self._start = time.monotonic()
         self._deadline = self._start + self._limits.wall_seconds
-        ready = self._grader._take_warm() if self._vet else None
-        if ready is None:
-            ready = self._grader._ready_child(self._deadline, vet=self._vet)
+        try:
+            ready = self._grader._take_warm() if self._vet else None
+            if ready is None:
+                ready = self._grader._ready_child(self._deadline, vet=self._vet)
+        except BaseException:
+            self._release_slot()
+            raise
         self._forked, hello = ready
         try:
             self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
@@ -104,7 +111,13 @@ class Session:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _release_slot(self) -> None:
+        if getattr(self, "_slot_held", False):
+            self._slot_held = False
+            self._grader._slots.release()
+
     def close(self) -> None:
+        self._release_slot()
         if self._forked is not None:
             self._cpu = max(self._cpu, self._read_cpu())
             kill_and_close(self._forked)
@@ -210,6 +223,7 @@ class Session:
 
     def _die(self, error: StudentCodeError, quiet: bool = False) -> None:
         self._dead = error
+        self._release_slot()
         if self._forked is not None:
             self._cpu = max(self._cpu, self._read_cpu())
             kill_and_close(self._forked)
@@ -264,6 +278,7 @@ class Grader:
     """Owns the zygote. Thread-safe: many sessions may run at once."""
 
     def __init__(self, limits: Limits | None = None, dev_mode: bool = False, *, warm_children: int = 2,
+                 max_sessions: int = 32,
                  _test_skip_layers: tuple[str, ...] = (), _test_zygote_uid: int | None = None):
         self.limits = limits or Limits()
         self.dev_mode = dev_mode
@@ -271,6 +286,8 @@ class Grader:
         # then happen off the critical path whenever the machine has a moment to spare. Each
         # submission still gets its own child; none is ever reused.
         self.warm_children = max(0, int(warm_children))
+        # Children alive at once, whatever the caller does (each may use its memory budget).
+        self._slots = threading.BoundedSemaphore(max(1, int(max_sessions)))
         self._warm: collections.deque = collections.deque()
         self._warm_wakeup = threading.Event()
         self._warm_stop = threading.Event()

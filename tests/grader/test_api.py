@@ -255,3 +255,17 @@ def test_stopping_mid_submission_is_unavailable_not_the_students_fault():
         threading.Timer(0.3, g.stop).start()
         with pytest.raises(SandboxUnavailable):
             child.call("f")
+
+
+def test_concurrent_sessions_are_capped():
+    g = Grader(limits=Limits(wall_seconds=0.5), max_sessions=2)
+    g.start()
+    try:
+        code = "def f():\n    return 1\n"
+        with g.session(code), g.session(code):
+            with pytest.raises(SandboxUnavailable):
+                with g.session(code):
+                    pass
+        assert run(g, code) == 1  # slots come back
+    finally:
+        g.stop()
