@@ -277,4 +277,7 @@ class SimSession:
             return
         await self.send(P.Result(name=name, data=data))
         if live:
+            # a state command may start a new episode (e.g. a fresh batch of samples)
+            self.phase = Phase.DONE if self.sim.done else (
+                Phase.IDLE if self.phase is Phase.DONE else self.phase)
             await self.send(P.Frame(step=self.step_no, state=self.sim.state()))

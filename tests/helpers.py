@@ -15,8 +15,8 @@ class CounterSim(Sim):
     params = {"drift": Param("float", 0.0, min=-1.0, max=1.0),
               "horizon": Param("int", 20, min=1, max=10_000),
               "mode": Param("choice", "a", choices=("a", "b"))}
-    commands = ("evaluate", "bump")
-    state_commands = ("bump",)
+    commands = ("evaluate", "bump", "rewind")
+    state_commands = ("bump", "rewind")
 
     def scene(self) -> dict:
         return {"width": 1}
@@ -46,6 +46,9 @@ class CounterSim(Sim):
         if name == "bump":
             self.x += 100.0
             return {"x": self.x}
+        if name == "rewind":  # starts the episode over, as a sampler's "new batch" does
+            self.t = 0
+            return {"t": 0}
         return super().command(name, args, progress)
 
     def evaluate(self, *, progress=None, episodes=100, seed=0, **params):

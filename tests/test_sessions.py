@@ -41,7 +41,7 @@ def test_ready_comes_first_with_schema_and_scene(ws_client):
     assert ready["type"] == "ready" and ready["protocol"] == 1 and ready["sim"] == "counter"
     assert ready["schema"]["drift"] == {"type": "float", "default": 0.0, "min": -1.0, "max": 1.0}
     assert ready["params"] == {"drift": 0.0, "horizon": 20, "mode": "a"}
-    assert ready["commands"] == ["evaluate", "bump"]
+    assert ready["commands"] == ["evaluate", "bump", "rewind"]
     assert ready["scene"] == {"width": 1}
 
 
@@ -247,3 +247,18 @@ def test_training_never_blocks_the_server(app_factory, tmp_path):
                 msg = recv(ws)
             assert msg["type"] == "ready"
         assert c.get("/healthz").json()["models"]["slow"] == "ready"
+
+
+def test_a_state_command_that_restarts_the_episode_allows_run_again(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 2}})
+        recv(ws)
+        ws.send_json({"type": "run", "fps": 0})
+        frames_until_done(ws)
+        ws.send_json({"type": "command", "name": "rewind"})
+        assert recv(ws)["type"] == "result"
+        assert recv(ws)["state"]["t"] == 0
+        ws.send_json({"type": "run", "fps": 0})
+        frames, done = frames_until_done(ws)
+        assert len(frames) == 2 and done["summary"]["steps"] == 2
