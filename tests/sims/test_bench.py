@@ -1,0 +1,160 @@
+"""The imitation bench (chapter 8): BC drifts, DAgger stays in the lane but averages the fork
+into the rock, diffusion stays in the lane and picks a fork; the extras behave as their nature
+says. Statistics over 200 seeded episodes at noise 0.08, two seeds each."""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from sims import bench_world as bw
+from sims.base import CommandError, ParamError, validate_params
+from sims.bench import METHODS, BenchSim
+
+SEEDS = (0, 1)
+NOISE = 0.08
+EPISODES = 200
+
+
+@pytest.fixture(scope="module")
+def sim(make_sim):
+    return make_sim("bench")
+
+
+@pytest.fixture(scope="module", params=SEEDS)
+def results(request, sim):
+    return sim.evaluate(noise=NOISE, episodes=EPISODES, seed=request.param)["methods"]
+
+
+def test_bc_fails_by_drifting_or_on_the_rock(results):
+    bc = results["bc"]
+    assert bc["lane_departure_rate"] + bc["rock_hit_rate"] >= 0.7
+    assert bc["lane_departure_rate"] >= 0.35   # it is the drift that does most of the damage
+
+
+def test_dagger_stays_in_lane_but_averages_into_the_rock(results):
+    dagger = results["dagger"]
+    assert dagger["lane_departure_rate"] <= 0.06
+    assert dagger["rock_hit_rate"] >= 0.58
+
+
+def test_diffusion_stays_in_lane_and_picks_a_fork(results):
+    diffusion = results["diffusion"]
+    assert diffusion["success_rate"] >= 0.89
+    assert diffusion["left_fraction"] >= 0.32
+    assert diffusion["right_fraction"] >= 0.32
+
+
+@pytest.mark.parametrize("method", ["gmm", "cvae"])
+def test_sampled_generative_policies_pick_a_fork(results, method):
+    r = results[method]
+    assert r["rock_hit_rate"] <= 0.05
+    assert r["success_rate"] >= 0.85
+    assert min(r["left_fraction"], r["right_fraction"]) >= 0.3
+
+
+def test_diffusion_on_dagger_data_stays_in_lane_and_picks_a_fork(results):
+    r = results["diffusion_dagger"]
+    assert r["success_rate"] >= 0.85
+    assert r["rock_hit_rate"] <= 0.06
+    assert min(r["left_fraction"], r["right_fraction"]) >= 0.3
+
+
+def test_the_demonstrators_split_between_the_forks_and_are_noise_free(sim):
+    paths = sim.scene()["expert_paths"]
+    rock = sim.scene()["rock"]
+    for name, sign in (("left", 1), ("right", -1)):
+        at_rock = min(paths[name], key=lambda p: abs(p[0] - rock["x"]))
+        assert sign * (at_rock[1] - rock["y"]) > rock["r"] + 0.3
+    # no noise, no recovery: before the fork opens the demos sit exactly on the centre line
+    pre = np.array([p for p in paths["left"] if p[0] < 8.0])
+    assert np.abs(pre[:, 1] - bw.centre(pre[:, 0])).max() < 2e-3
+
+
+def test_a_queried_demonstrator_keeps_its_fork_when_the_car_is_a_little_on_the_other_side():
+    x, y = np.array([10.5]), bw.centre(np.array([10.5])) - 0.3    # a little right of centre
+    assert bw.demonstrator_side(np.array([1.0]), x, y)[0] == 1.0
+    x = np.array([bw.W0.rock_x])                                   # beside the rock: it can't
+    assert bw.demonstrator_side(np.array([1.0]), x, bw.centre(x) - 0.6)[0] == -1.0
+
+
+def test_evaluate_is_reproducible_and_has_every_method(sim):
+    a = sim.evaluate(noise=0.05, episodes=30, seed=7)
+    b = sim.command("evaluate", {"noise": 0.05, "episodes": 30, "seed": 7})
+    assert a == b
+    assert set(a["methods"]) == set(METHODS)
+    for m in a["methods"].values():
+        assert set(m) == {"success_rate", "rock_hit_rate", "lane_departure_rate",
+                          "left_fraction", "right_fraction"}
+        assert m["success_rate"] + m["rock_hit_rate"] + m["lane_departure_rate"] <= 1.0 + 1e-9
+    json.dumps(a)
+
+
+def test_evaluate_of_all_methods_is_fast(sim):
+    t = time.perf_counter()
+    sim.evaluate(noise=NOISE, episodes=200, seed=3)
+    assert time.perf_counter() - t < 6.0
+
+
+def _run(sim, params, seed):
+    sim.reset(params, seed)
+    frames = [sim.state()]
+    while not sim.done:
+        frames.append(sim.step())
+    return frames
+
+
+@pytest.mark.parametrize("method", ["dagger", "diffusion"])
+def test_same_seed_same_frames(sim, method):
+    params = {"noise": 0.08, "method": method}
+    assert _run(sim, params, 5) == _run(sim, params, 5)
+
+
+def test_frames_are_small_json_and_the_episode_ends(sim):
+    frames = _run(sim, {"noise": 0.05, "method": "diffusion"}, 2)
+    assert len(frames) <= bw.W0.max_steps + 1
+    last = frames[-1]
+    assert last["success"] or last["failure"] in ("lane_departure", "rock_hit", "timeout")
+    assert max(len(json.dumps(f)) for f in frames) < 2000
+    assert len(json.dumps(sim.scene())) < 20000
+    assert sim.summary()["outcome"] in ("success", "lane_departure", "rock_hit", "timeout")
+
+
+def test_live_steps_are_cheap(sim):
+    for method, budget in (("bc", 60e-6), ("diffusion", 150e-6)):
+        sim.reset({"noise": 0.05, "method": method}, 0)
+        t = time.perf_counter()
+        n = 0
+        while not sim.done and n < 120:
+            sim.step()
+            n += 1
+        assert (time.perf_counter() - t) / n < budget, method
+
+
+def test_switching_method_mid_episode_keeps_the_car(sim):
+    sim.reset({"noise": 0.05, "method": "bc"}, 0)
+    for _ in range(10):
+        sim.step()
+    car = sim.state()["car"]
+    sim.set_params({"method": "gmm"})
+    assert sim.state()["car"] == car
+    sim.step()
+    assert sim.state()["method"] == "gmm"
+
+
+def test_params_are_validated():
+    with pytest.raises(ParamError):
+        validate_params(BenchSim.params, {"noise": 0.5})
+    with pytest.raises(ParamError):
+        validate_params(BenchSim.params, {"noise": float("nan")})
+    with pytest.raises(ParamError):
+        validate_params(BenchSim.params, {"method": "ppo"})
+
+
+def test_evaluate_rejects_bad_arguments(sim):
+    with pytest.raises(CommandError):
+        sim.command("evaluate", {"episodes": 0})
+    with pytest.raises(CommandError):
+        sim.command("evaluate", {"noise": -1})
