@@ -302,19 +302,27 @@ ATTACKS = [
 ]
 
 
-def test_attack_storm_does_not_disturb_concurrent_honest_grades(quick_grader):
+def test_attack_storm_does_not_disturb_concurrent_honest_grades():
     from concurrent.futures import ThreadPoolExecutor
+
+    from server.grader import Grader, Limits
+
+    g = Grader(limits=Limits(cpu_seconds=1, wall_seconds=3))  # attackers and honest share one zygote
+    g.start()
 
     def attack(i):
         try:
-            run(quick_grader, ATTACKS[i % len(ATTACKS)])
+            run(g, ATTACKS[i % len(ATTACKS)])
         except StudentCodeError:
             return True
         return False
 
-    with ThreadPoolExecutor(24) as pool:
-        attacks = [pool.submit(attack, i) for i in range(16)]
-        honest = [pool.submit(honest_ok, quick_grader, i) for i in range(48)]
-        assert all(h.result() for h in honest)
-        assert all(a.result() for a in attacks)
-    assert quick_grader.available
+    try:
+        with ThreadPoolExecutor(24) as pool:
+            attacks = [pool.submit(attack, i) for i in range(16)]
+            honest = [pool.submit(honest_ok, g, i) for i in range(48)]
+            assert all(h.result() for h in honest)
+            assert all(a.result() for a in attacks)
+        assert g.available
+    finally:
+        g.stop()
