@@ -126,13 +126,13 @@ class SteeringPolicy:
         self.net = NumpyMLP(weights)
 
     def __call__(self, states):
-        return np.clip(self.net(bw.observe(*states.T))[:, 0], -1, 1)
+        return self.act(*states.T, None)
 
     def begin(self, n):
         pass
 
     def act(self, x, y, th, rng):
-        return np.clip(self.net(bw.observe(x, y, th))[:, 0], -1, 1)
+        return bw._clip1(self.net(bw.observe(x, y, th))[:, 0])
 
 
 class _Regressor:

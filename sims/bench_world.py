@@ -75,8 +75,9 @@ def _fork_exact(x, w: World):
     return w.fork_d * np.where(x < c, rise, fall)
 
 
-# The geometry is tabulated once on a fine grid, columns [c, c′, c″, d, d′]; reading several
-# columns at several stations in one call keeps a live step far below 0.1 ms.
+# The geometry is tabulated once on a fine grid, columns [c, c′, c″, d, d′], and read by linear
+# interpolation: a handful of numpy operations for any number of stations, which keeps a live
+# step far below 0.1 ms.
 _X0, _DX = -2.0, 0.005
 _GRID = np.arange(_X0, 24.0, _DX)
 _TABLE = np.stack([_centre_exact(_GRID),
@@ -84,14 +85,19 @@ _TABLE = np.stack([_centre_exact(_GRID),
                    np.gradient(np.gradient(_centre_exact(_GRID), _DX), _DX),
                    _fork_exact(_GRID, W0),
                    np.gradient(_fork_exact(_GRID, W0), _DX)], axis=-1)      # (G, 5)
+_STEP = np.diff(_TABLE, axis=0, append=_TABLE[-1:])                      # row i+1 − row i
 
 
 def lookup(xq):
     """The table's columns [c, c′, c″, d, d′] at xq (any shape) → xq.shape + (5,)."""
-    j = np.clip((np.asarray(xq, dtype=np.float64) - _X0) / _DX, 0, len(_GRID) - 1.001)
+    j = np.minimum(np.maximum(np.asarray(xq) * (1 / _DX) - _X0 / _DX, 0.0), len(_GRID) - 1.0)
     i = j.astype(np.intp)
-    f = (j - i)[..., None]
-    return _TABLE[i] * (1 - f) + _TABLE[i + 1] * f
+    return _TABLE[i] + _STEP[i] * (j - i)[..., None]
+
+
+def _clip1(u):
+    """clip to [−1, 1] (two ufuncs: cheaper than np.clip on tiny arrays)."""
+    return np.minimum(np.maximum(u, -1.0), 1.0)
 
 
 def centre(x):
@@ -122,6 +128,11 @@ def lane_frame(x, y, theta):
 _OBS_AHEAD = np.array([0.0, -W0.speed / 2, 0.6, 0.8, 1.6])
 
 
+_OBS_STATION = np.array([0, 2, 0, 3, 4])      # c″(x), c″(x+0.6), d(x), d(x+0.8), d(x+1.6)
+_OBS_COLUMN = np.array([2, 2, 3, 3, 3])
+_OBS_SCALE = np.array([0.5, 0.5, 1.0, 1.0, 1.0])
+
+
 def observe(x, y, theta, w: World = W0):
     """What every learned policy sees (n, 7): the car relative to the lane's centre line and
     the road ahead, as a driver perceives them. The heading is judged against the centre
@@ -130,11 +141,12 @@ def observe(x, y, theta, w: World = W0):
     [e, 4ψ, c″(x)/2, c″(x+0.6)/2, d(x), d(x+0.8), d(x+1.6)] — d says how far the fork has
     opened here and ahead (the same for both branches: nothing in it says which to take).
     """
-    g = lookup(np.asarray(x, dtype=np.float64)[..., None] + _OBS_AHEAD)   # (n, 5 stations, 5)
-    e = y - g[..., 0, 0]
-    psi = theta - np.arctan(g[..., 1, 1])
-    return np.stack([e, 4 * psi, 0.5 * g[..., 0, 2], 0.5 * g[..., 2, 2],
-                     g[..., 0, 3], g[..., 3, 3], g[..., 4, 3]], axis=-1)
+    g = lookup(np.asarray(x, dtype=np.float64)[:, None] + _OBS_AHEAD)     # (n, 5 stations, 5)
+    out = np.empty((len(g), 7))
+    out[:, 0] = y - g[:, 0, 0]
+    out[:, 1] = 4 * (theta - np.arctan(g[:, 1, 1]))
+    out[:, 2:] = g[:, _OBS_STATION, _OBS_COLUMN] * _OBS_SCALE
+    return out
 
 
 OBS_DIM = 7
@@ -145,34 +157,37 @@ OBS_DIM = 7
 def step_cars(x, y, theta, u, noise, rng, w: World = W0):
     """One step: steer by u ∈ [−1, 1], drive ``speed`` ahead, then skid sideways by
     noise · skid · ξ (ξ ~ N(0, 1), one draw per car). Returns the new (x, y, θ)."""
-    theta = theta + w.omega_max * np.clip(u, -1.0, 1.0)
+    theta = theta + w.omega_max * _clip1(u)
     skid = noise * w.skid * rng.standard_normal(np.shape(x))
     return x + w.speed * np.cos(theta), y + w.speed * np.sin(theta) + skid, theta
 
 
+ROCK_Y = float(_centre_exact(np.array(W0.rock_x)))
+
+
 def failures(x, y, w: World = W0):
     """(lane_departure, rock_hit) booleans for cars at (x, y)."""
-    e = y - centre(x)
-    departed = np.abs(e) > w.half_width + fork(x, w)
-    hit = np.hypot(x - w.rock_x, y - centre(w.rock_x)) < w.rock_r
+    g = lookup(x)
+    departed = np.abs(y - g[..., 0]) > w.half_width + g[..., 3]
+    hit = (x - w.rock_x) ** 2 + (y - ROCK_Y) ** 2 < w.rock_r ** 2
     return departed & ~hit, hit
 
 
 # ---- the position servo and the demonstrators ------------------------------------------------
 
 def servo(x, y, theta, path, w: World = W0):
-    """The car's position control: steer to follow ``path(x′) → y′`` (vectorised over cars).
+    """The car's position control: steer to follow ``path(x′ (n, k)) → y′ (n, k)``.
 
     Feed-forward: head along the chord to the path point one step ahead, so a car on the path
     stays on it exactly; feedback: turn back towards the path by ``servo_gain`` rad per unit of
     lateral error (at most 0.6 rad off the chord).
     """
-    py = path(x)
-    slope = (path(x + w.speed) - py) / w.speed
-    dx = w.speed / np.sqrt(1 + slope ** 2)
-    chord = np.arctan2(path(x + dx) - py, dx)
-    heading = chord - np.clip(w.servo_gain * (y - py), -0.6, 0.6)
-    return np.clip((heading - theta) / w.omega_max, -1.0, 1.0)
+    x = np.asarray(x, dtype=np.float64)
+    p0, p1 = path(np.stack([x, x + w.speed], axis=-1)).T               # (n,) each
+    dx = w.speed / np.sqrt(1 + ((p1 - p0) / w.speed) ** 2)
+    chord = np.arctan2(path((x + dx)[:, None])[:, 0] - p0, dx)
+    heading = chord - 0.6 * _clip1(w.servo_gain / 0.6 * (y - p0))
+    return _clip1((heading - theta) / w.omega_max)
 
 
 def demonstrator_side(side, x, y, w: World = W0):
@@ -184,8 +199,13 @@ def demonstrator_side(side, x, y, w: World = W0):
 
 def expert_steer(side, x, y, theta, w: World = W0):
     """The demonstrator's steering: the servo aimed at its branch (noise-free, queryable)."""
-    s = demonstrator_side(side, x, y, w)
-    return servo(x, y, theta, lambda xq: centre(xq) + s * fork(xq, w), w)
+    s = demonstrator_side(side, x, y, w)[:, None]
+
+    def path(xq):
+        g = lookup(xq)
+        return g[..., 0] + s * g[..., 3]
+
+    return servo(x, y, theta, path, w)
 
 
 #: a position chunk: the lane-frame offsets e at x0 + Δ, x0 + 2Δ, …, x0 + HΔ
@@ -225,11 +245,11 @@ def chunk_path(plan, plan_x0):
     """The world-frame path ``x′ → y′`` a plan (n, H) made at x = plan_x0 asks the servo to follow
     (piecewise linear between stations, flat beyond its ends)."""
     E = plan * CHUNK_SCALE                                       # (n, H) lane-frame offsets
-    rows = np.arange(len(plan))
+    rows = np.arange(len(plan))[:, None]
 
-    def path(xq):
-        j = np.clip((xq - plan_x0) / CHUNK_DX - 1.0, 0.0, CHUNK_H - 1.0)   # fractional station
-        lo = np.minimum(np.floor(j).astype(int), CHUNK_H - 2)
+    def path(xq):                                                # xq (n, k)
+        j = np.minimum(np.maximum((xq - plan_x0[:, None]) / CHUNK_DX - 1.0, 0.0), CHUNK_H - 1.0)
+        lo = np.minimum(j.astype(np.intp), CHUNK_H - 2)          # station below, (n, k)
         frac = j - lo
         return centre(xq) + E[rows, lo] * (1 - frac) + E[rows, lo + 1] * frac
 
