@@ -11,14 +11,24 @@ const NAMES = {
 };
 const FAILURES = { lane_departure: "left the lane", rock_hit: "hit the rock", timeout: "ran out of time" };
 
-/** World → canvas fitting the whole lane (y up). */
-function fitLane(view, scene) {
-  const ys = scene.left_edge.concat(scene.right_edge);
-  const [x0, x1] = [scene.x[0], scene.x[scene.x.length - 1]];
+const NARROW = 560;   // below this canvas width the camera follows the car over 9 lane units
+
+/** World → canvas (y up) fitting the lane between x0 and x1: the whole lane on a wide canvas,
+ * a window around the car on a narrow one. */
+function fitLane(view, scene, carX) {
+  const xs = scene.x;
+  let [x0, x1] = [xs[0], xs[xs.length - 1]];
+  if (view.width < NARROW) {
+    const span = 9;
+    const start = Math.min(Math.max((carX ?? x0) - span / 3, x0), x1 - span);
+    [x0, x1] = [start, start + span];
+  }
+  const ys = [];
+  xs.forEach((x, i) => { if (x >= x0 - 0.5 && x <= x1 + 0.5) ys.push(scene.left_edge[i], scene.right_edge[i]); });
   const [y0, y1] = [Math.min(...ys), Math.max(...ys)];
-  const pad = 14, top = 46;                       // room for the heads-up line
-  const k = Math.min((view.width - 2 * pad) / (x1 - x0), (view.height - top - pad) / (y1 - y0));
-  const ox = (view.width - k * (x1 - x0)) / 2, oy = top + (view.height - top - pad - k * (y1 - y0)) / 2;
+  const pad = 10, top = 46, bottom = view.width < NARROW ? 10 : 44;   // heads-up line, banner
+  const k = Math.min((view.width - 2 * pad) / (x1 - x0), (view.height - top - bottom) / (y1 - y0));
+  const ox = (view.width - k * (x1 - x0)) / 2, oy = top + (view.height - top - bottom - k * (y1 - y0)) / 2;
   const map = ([x, y]) => [ox + (x - x0) * k, oy + (y1 - y) * k];
   return { map, k };
 }
@@ -95,16 +105,18 @@ export default {
     clear(ctx, view);
     const scene = view.scene;
     if (!scene || !scene.x) return;
-    const { map, k } = fitLane(view, scene);
-    const [rx, ry] = drawLane(ctx, scene, map, k);
-    label(ctx, "rock", rx, ry - Math.max(6, scene.rock.r * k) - 4, { fill: color("red"), size: 12, align: "center" });
-
     const st = view.state;
+    ctx.save();
+    const { map, k } = fitLane(view, scene, st?.car?.x);
+    const [rx, ry] = drawLane(ctx, scene, map, k);
+    label(ctx, "rock", rx, ry + Math.max(6, scene.rock.r * k) + 14, { fill: color("red"), size: 12, align: "center" });
     const method = st?.method || view.params?.method || "bc";
     const noise = typeof view.params?.noise === "number" ? view.params.noise : st?.noise;
-    label(ctx, `${NAMES[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
-      12, 20, { weight: 600, size: 14 });
-    if (!st) return;
+    if (!st) {
+      label(ctx, `${NAMES[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
+        12, 20, { weight: 600, size: 14 });
+      return;
+    }
 
     polyline(ctx, st.trail.map(map), { stroke: color("warm"), width: 2.5 });
     if (st.plan && st.plan.length) {
@@ -115,13 +127,22 @@ export default {
     const car = map([st.car.x, st.car.y]);
     drawCar(ctx, car, st.car.heading, k);
     if (st.failure) cross(ctx, car, Math.max(8, 0.3 * k));
+    ctx.restore();
+
+    // heads-up lines drawn over the lane's margin
+    ctx.save();
+    ctx.fillStyle = color("card", 0.85);
+    ctx.fillRect(0, 0, view.width, 44);
+    ctx.restore();
+    label(ctx, `${NAMES[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
+      12, 20, { weight: 600, size: 14 });
 
     const where = st.failure ? FAILURES[st.failure] || st.failure
       : st.success ? "reached the end" : st.fork ? `took the ${st.fork} fork` : "driving";
     label(ctx, `step ${st.t} · ${where}`, 12, 38,
       { fill: st.failure ? color("red") : color("muted"), size: 12 });
 
-    if (view.summary && (st.failure || st.success)) {
+    if (view.summary && (st.failure || st.success) && view.width >= NARROW) {
       const s = view.summary;
       const text = s.outcome === "success"
         ? `Made it by the ${s.fork || "?"} fork in ${s.steps} steps`
