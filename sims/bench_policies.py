@@ -228,7 +228,7 @@ def cvae_policy(weights, n_exec: int) -> ChunkPolicy:
 @dataclass(frozen=True)
 class TrainConfig:
     """How the bench's six policies are trained (all from the same two demonstrators)."""
-    bc: FitConfig = FitConfig(epochs=1200, batch_size=512, lr=3e-3, weight_decay=1e-3)
+    bc: FitConfig = FitConfig(epochs=400, batch_size=1024, lr=3e-3, weight_decay=1e-3)
     """BC and DAgger's round 0: full-batch Adam on the clean demonstrations"""
     dagger_warm: FitConfig = FitConfig(epochs=10, batch_size=2048, lr=2e-3, weight_decay=1e-3)
     """each DAgger round: warm-started, a few passes over the aggregate"""
