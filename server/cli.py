@@ -52,20 +52,22 @@ def _train(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     for sim_id in ids:
         cls = sims.load(sim_id)
-        bar = tqdm(total=1, desc=f"{sim_id:8s}", unit="step", leave=True)
+        bar = tqdm(total=1, desc=f"{sim_id:8s}", unit="step", mininterval=0.5,
+                   bar_format="{desc} {percentage:3.0f}%|{bar:24}| {n_fmt}/{total_fmt} "
+                              "[{elapsed}{postfix}]")
         if cache.is_cached(cls):
-            bar.set_postfix_str("cached")
+            bar.set_postfix_str("cached", refresh=False)
 
         def progress(task: str, done: int, total: int, data: dict | None = None) -> None:
-            bar.total = max(total, 1)
-            bar.n = done
-            bar.set_postfix_str(task[:40])
-            bar.refresh()
+            if bar.total != max(total, 1):
+                bar.reset(total=max(total, 1))
+            bar.set_postfix_str(task[:40], refresh=False)
+            bar.update(max(0, done - bar.n))  # tqdm repaints at most every mininterval
 
         t0 = time.perf_counter()
         cache.load_or_train(cls, progress)
-        bar.n = bar.total
-        bar.set_postfix_str(f"{time.perf_counter() - t0:.1f} s")
+        bar.update(bar.total - bar.n)
+        bar.set_postfix_str(f"done in {time.perf_counter() - t0:.1f} s")
         bar.close()
     print(f"trained {len(ids)} sim(s) in {time.perf_counter() - start:.1f} s", flush=True)
     return 0
