@@ -2,6 +2,7 @@
 
     .venv/bin/python tests/bench/bench_grading.py [--clients 16] [--per-client 40]
                                                   [--baseline-per-client 8] [--lab mean-vs-mode]
+                                                  [--rate 2]   # paced clients (per second each)
 
 Starts the real app in a subprocess (uvicorn on 127.0.0.1, a free port, a temp data dir,
 the real sandboxed grader), registers one student per client, and has every client POST the
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import random
 import json
 import os
 import socket
@@ -162,7 +164,9 @@ def start_server(runner: str, data_dir: str) -> tuple[subprocess.Popen, str]:
 # ---- the clients -----------------------------------------------------------------------------
 
 async def run_clients(base: str, lab: str, code: str, clients: int, per_client: int,
-                      warmup: int = 2) -> dict:
+                      warmup: int = 2, rate: float = 0.0) -> dict:
+    """``rate`` > 0 paces each client to that many submissions a second (a student-like
+    think time; a late answer sends the next one at once); 0 = back to back (saturation)."""
     import httpx
     limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4)
     async with httpx.AsyncClient(base_url=base, timeout=60, limits=limits) as http:
@@ -176,7 +180,11 @@ async def run_clients(base: str, lab: str, code: str, clients: int, per_client: 
 
         async def client(token: str) -> None:
             headers = {"Authorization": f"Bearer {token}"}
+            # stagger the paced clients so they don't all fire on the same tick
+            start = time.perf_counter() + (random.random() / rate if rate else 0.0)
             for k in range(warmup + per_client):
+                if rate:
+                    await asyncio.sleep(max(0.0, start + k / rate - time.perf_counter()))
                 t0 = time.perf_counter()
                 r = await http.post(f"/api/labs/{lab}/submissions", json={"code": code},
                                     headers=headers)
@@ -203,7 +211,8 @@ def bench(runner: str, args, code: str, per_client: int) -> dict:
     with tempfile.TemporaryDirectory(prefix=f"bench-grading-{runner}-") as data_dir:
         proc, base = start_server(runner, data_dir)
         try:
-            return asyncio.run(run_clients(base, args.lab, code, args.clients, per_client))
+            return asyncio.run(run_clients(base, args.lab, code, args.clients, per_client,
+                                           rate=args.rate))
         finally:
             proc.terminate()
             try:
@@ -223,11 +232,14 @@ def main() -> None:
     p.add_argument("--lab", default="mean-vs-mode")
     p.add_argument("--runners", default="sandbox,fresh",
                    help="comma list of sandbox, fresh, inproc (inproc: diagnostic, no isolation)")
+    p.add_argument("--rate", type=float, default=0.0,
+                   help="submissions per second per client (0 = closed loop, back to back)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON too")
     args = p.parse_args()
     code = (ROOT / "labs" / args.lab / "reference.py").read_text()
+    mode = f"each paced at {args.rate:g}/s" if args.rate else "closed loop, back to back"
     print(f"{os.cpu_count()} CPUs · lab {args.lab} · {args.clients} concurrent clients, "
-          f"closed loop, POST → 201 latency", flush=True)
+          f"{mode}, POST → 201 latency", flush=True)
     rows = {}
     names = {"sandbox": "zygote sandbox", "fresh": "fresh python per submission",
              "inproc": "in-process (no isolation)"}
