@@ -6,6 +6,7 @@ const NAMES = {
   bc: "BC", dagger: "DAgger", diffusion: "Diffusion", gmm: "Gaussian mixture", cvae: "CVAE (ACT)",
   act: "ACT", mean: "Mean regression", multimodal: "Multimodal", history: "With history",
   memoryless: "Memoryless", ddpm: "DDPM", ddim: "DDIM", gail: "GAIL",
+  diffusion_dagger: "Diffusion + DAgger",
 };
 
 /** "crash_rate" → "crash rate"; known method ids get their proper names. */
