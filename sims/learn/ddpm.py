@@ -228,7 +228,7 @@ class NumpyEpsNet:
         if self.c:
             h = h + np.asarray(cond, dtype=np.float64) @ self.W_c
         for W, b in zip(self.Ws[1:], self.bs[1:]):
-            h = (h / (1.0 + np.exp(-h))) @ W + b   # SiLU, then the next layer
+            h = (h * (0.5 + 0.5 * np.tanh(0.5 * h))) @ W + b   # SiLU (overflow-free form), next layer
         return h
 
 
