@@ -3,7 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from server import protocol as P
 from sims.base import Param, Sim
+
+
+def recv(ws) -> dict:
+    """The next server message on a test WebSocket, checked against the protocol schema."""
+    msg = ws.receive_json()
+    P.server_adapter.validate_python(msg)
+    return msg
 
 
 class CounterSim(Sim):

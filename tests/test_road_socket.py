@@ -5,7 +5,7 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from server import protocol as P
+from helpers import recv
 
 
 @pytest.fixture(scope="module")
@@ -18,12 +18,6 @@ def road_client(tmp_path_factory):
                               instructor_token="t"))
     with TestClient(app) as c:
         yield c
-
-
-def recv(ws) -> dict:
-    msg = ws.receive_json()
-    P.server_adapter.validate_python(msg)
-    return msg
 
 
 def ready(ws) -> dict:

@@ -7,7 +7,7 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from helpers import CounterSim
+from helpers import CounterSim, recv
 from server import protocol as P
 
 
@@ -17,12 +17,6 @@ def ws_client(app_factory):
     app.state.runtime.sims["counter"] = CounterSim
     with TestClient(app) as c:
         yield c
-
-
-def recv(ws) -> dict:
-    msg = ws.receive_json()
-    P.server_adapter.validate_python(msg)  # every server message obeys the schema
-    return msg
 
 
 def frames_until_done(ws) -> tuple[list[dict], dict]:

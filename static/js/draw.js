@@ -206,3 +206,33 @@ export function legend(ctx, items, x, y, { size = 12, gap = 16 } = {}) {
   ctx.restore();
   return size + 6;
 }
+
+/** A top-down car: a warm box of `len` × `wid` px centred at (px, py), nose along `heading`
+ *  (radians, counter-clockwise; canvas y points down), with a dark windscreen at the nose. */
+export function car(ctx, [px, py], heading, len, wid) {
+  ctx.save();
+  ctx.translate(px, py);
+  ctx.rotate(-heading);
+  ctx.fillStyle = color("warm");
+  ctx.strokeStyle = color("ink");
+  ctx.lineWidth = 1.5;
+  ctx.beginPath();
+  ctx.rect(-len / 2, -wid / 2, len, wid);
+  ctx.fill();
+  ctx.stroke();
+  ctx.fillStyle = color("ink");
+  ctx.fillRect(len / 2 - len * 0.3, -wid / 2 + 2, len * 0.12, wid - 4);
+  ctx.restore();
+}
+
+/** A red × of half-size `r` at (x, y): where a car failed. */
+export function cross(ctx, [x, y], r) {
+  ctx.save();
+  ctx.strokeStyle = color("red");
+  ctx.lineWidth = 3;
+  ctx.beginPath();
+  ctx.moveTo(x - r, y - r); ctx.lineTo(x + r, y + r);
+  ctx.moveTo(x + r, y - r); ctx.lineTo(x - r, y + r);
+  ctx.stroke();
+  ctx.restore();
+}

@@ -3,7 +3,7 @@
 // trail are the chosen learner; chunk policies also show the positions they plan to drive
 // through (dashed). A red cross marks a failure: off the lane, or on the rock.
 
-import { clear, color, polyline, polygon, dots, label, font } from "../draw.js";
+import { car, clear, color, cross, polyline, polygon, dots, label, font } from "../draw.js";
 
 const NAMES = {
   bc: "BC", dagger: "DAgger", diffusion: "Diffusion", gmm: "Gaussian mixture",
@@ -54,32 +54,9 @@ function drawLane(ctx, scene, map, k) {
   return [rx, ry];
 }
 
-function drawCar(ctx, [px, py], heading, k) {
-  const len = Math.max(12, 0.5 * k), wid = Math.max(7, 0.26 * k);
-  ctx.save();
-  ctx.translate(px, py);
-  ctx.rotate(-heading);               // canvas y points down
-  ctx.fillStyle = color("warm");
-  ctx.strokeStyle = color("ink");
-  ctx.lineWidth = 1.5;
-  ctx.beginPath();
-  ctx.rect(-len / 2, -wid / 2, len, wid);
-  ctx.fill();
-  ctx.stroke();
-  ctx.fillStyle = color("ink");       // windscreen: which way it points
-  ctx.fillRect(len / 2 - len * 0.32, -wid / 2 + 2, len * 0.12, wid - 4);
-  ctx.restore();
-}
-
-function cross(ctx, [x, y], r) {
-  ctx.save();
-  ctx.strokeStyle = color("red");
-  ctx.lineWidth = 3;
-  ctx.beginPath();
-  ctx.moveTo(x - r, y - r); ctx.lineTo(x + r, y + r);
-  ctx.moveTo(x + r, y - r); ctx.lineTo(x - r, y + r);
-  ctx.stroke();
-  ctx.restore();
+/** The car, sized to the lane scale ``k`` (px per lane unit). */
+function drawCar(ctx, xy, heading, k) {
+  car(ctx, xy, heading, Math.max(12, 0.5 * k), Math.max(7, 0.26 * k));
 }
 
 function banner(ctx, view, text, fill) {
@@ -124,9 +101,9 @@ export default {
       polyline(ctx, plan, { stroke: color("warm"), width: 2, dash: [5, 5] });
       dots(ctx, plan, { fill: color("warm"), r: 2.5 });
     }
-    const car = map([st.car.x, st.car.y]);
-    drawCar(ctx, car, st.car.heading, k);
-    if (st.failure) cross(ctx, car, Math.max(8, 0.3 * k));
+    const pos = map([st.car.x, st.car.y]);
+    drawCar(ctx, pos, st.car.heading, k);
+    if (st.failure) cross(ctx, pos, Math.max(8, 0.3 * k));
     ctx.restore();
 
     // heads-up lines drawn over the lane's margin

@@ -3,7 +3,7 @@
 // lie, the warm car leaves a trail, rings mark the steps where its steering slipped. An inset
 // shows the whole road and the whole trail.
 
-import { clear, color, polyline, dots, label, font } from "../draw.js";
+import { car, clear, color, cross, polyline, dots, label, font } from "../draw.js";
 
 const VIEW_WIDTH = 34;            // world units across the main view
 
@@ -21,32 +21,10 @@ function drawRoad(ctx, pts, scene, k, { band = true } = {}) {
   polyline(ctx, pts, { stroke: color("muted"), width: 1, dash: [6, 8], alpha: 0.6 });
 }
 
-function drawCar(ctx, [px, py], heading, k, crashed) {
+function drawCar(ctx, xy, heading, k, crashed) {
   const len = Math.max(10, 1.3 * k), wid = Math.max(6, 0.7 * k);
-  ctx.save();
-  ctx.translate(px, py);
-  ctx.rotate(-heading);               // canvas y points down
-  ctx.fillStyle = color("warm");
-  ctx.strokeStyle = color("ink");
-  ctx.lineWidth = 1.5;
-  ctx.beginPath();
-  ctx.rect(-len / 2, -wid / 2, len, wid);
-  ctx.fill();
-  ctx.stroke();
-  ctx.fillStyle = color("ink");       // windscreen: shows which way it points
-  ctx.fillRect(len / 2 - len * 0.3, -wid / 2 + 2, len * 0.12, wid - 4);
-  ctx.restore();
-  if (crashed) {
-    ctx.save();
-    ctx.strokeStyle = color("red");
-    ctx.lineWidth = 3;
-    const r = len * 0.7;
-    ctx.beginPath();
-    ctx.moveTo(px - r, py - r); ctx.lineTo(px + r, py + r);
-    ctx.moveTo(px + r, py - r); ctx.lineTo(px - r, py + r);
-    ctx.stroke();
-    ctx.restore();
-  }
+  car(ctx, xy, heading, len, wid);
+  if (crashed) cross(ctx, xy, len * 0.7);
 }
 
 function drawInset(ctx, view, scene, frames, st) {
