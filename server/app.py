@@ -17,7 +17,7 @@ import sims
 from sims.cache import ModelCache
 
 from .db import Database
-from .routers import chapters, health, quizzes, students
+from .routers import chapters, health, instructor, quizzes, students
 from .routers import sims as sims_router
 from .runtime import SimRuntime
 from .settings import Settings
@@ -48,6 +48,19 @@ def instructor_token(settings: Settings) -> str:
     return token
 
 
+def join_code(settings: Settings) -> str:
+    """The class join code (class mode): kept in <data-dir>/join-code, made on first start."""
+    path = settings.data_dir / "join-code"
+    if path.exists():
+        return path.read_text().strip()
+    import secrets
+    code = "-".join(secrets.token_hex(2) for _ in range(3))  # short enough to read aloud
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(code + "\n")
+    return code
+
+
 def _start_grader(app: FastAPI, settings: Settings) -> None:
     app.state.grader = None
     if not settings.start_grader:
@@ -71,6 +84,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         app.state.db.init()
         app.state.instructor_token = instructor_token(settings)
+        if settings.class_mode:
+            app.state.join_code = join_code(settings)
+            print(f"Class mode: students join with the code {app.state.join_code} "
+                  f"(or open /?join={app.state.join_code})", flush=True)
         _start_grader(app, settings)
         if settings.train_on_startup:
             app.state.runtime.ensure_all()  # in the background: start-up never waits
@@ -89,6 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.live_sessions = {}
     app.state.grader = None
     app.state.instructor_token = settings.instructor_token
+    app.state.join_code = None
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -113,7 +131,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                            "send less."}, status_code=413)
         return await call_next(request)
 
-    for module in (health, chapters, quizzes, students, sims_router):
+    for module in (health, chapters, quizzes, students, sims_router, instructor):
         app.include_router(module.router)
     for name in OPTIONAL_ROUTERS:
         try:

@@ -143,3 +143,22 @@ def test_a_student_can_rename_without_losing_progress(client, student):
     assert me["name"] == "Grace" and me["progress"]["chapters_opened"] == [1]
     assert client.patch("/api/me", json={"name": "   "}, headers=h).status_code == 422
     assert client.patch("/api/me", json={"name": "X"}).status_code == 401
+
+
+def test_class_mode_needs_the_join_code(app_factory):
+    from fastapi.testclient import TestClient
+    with TestClient(app_factory(class_mode=True)) as c:
+        assert c.get("/api/instructor/join-code").status_code == 401
+        code = c.get("/api/instructor/join-code",
+                     headers={"Authorization": "Bearer instructor-secret-for-tests"}).json()
+        assert code["join_link"].endswith(code["join_code"])
+        r = c.post("/api/students", json={"name": "Eve"})
+        assert r.status_code == 403 and "join code" in r.json()["detail"]
+        assert c.post("/api/students", json={"name": "Eve", "join_code": "nope"}).status_code == 403
+        assert c.post("/api/students", json={"name": "Ann", "join_code": code["join_code"]}).status_code == 201
+
+
+def test_self_study_has_no_join_code(client):
+    r = client.get("/api/instructor/join-code",
+                   headers={"Authorization": "Bearer instructor-secret-for-tests"})
+    assert r.status_code == 404 and "--class-mode" in r.json()["detail"]
