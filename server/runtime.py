@@ -37,6 +37,8 @@ class SimRuntime:
             fut = self._futures.get(sim_id)
             if fut is None:
                 out[sim_id] = "cached" if self.cache.is_cached(cls) else "untrained"
+            elif fut.cancelled():
+                out[sim_id] = "untrained"
             elif fut.done():
                 out[sim_id] = "error" if fut.exception() else "ready"
             else:
@@ -48,7 +50,7 @@ class SimRuntime:
         """Start (or join) loading/training a sim's models; returns its future."""
         with self._lock:
             fut = self._futures.get(sim_id)
-            if fut is None or (fut.done() and fut.exception() is not None):
+            if fut is None or fut.cancelled() or (fut.done() and fut.exception() is not None):
                 fut = self._pool.submit(self._load, sim_id)
                 self._futures[sim_id] = fut
             return fut
@@ -83,6 +85,7 @@ class SimRuntime:
         fut = self.ensure(sim_id)
         if fut.done():
             return fut.result()
+        # shielded: a session that goes away must never cancel the shared training job
         wrapped = asyncio.wrap_future(fut)
         try:  # a cache hit loads in milliseconds: say nothing about training then
             return await asyncio.wait_for(asyncio.shield(wrapped), timeout=0.3)
@@ -99,7 +102,7 @@ class SimRuntime:
             else:
                 on_progress("waiting for training", 0, 1)
         try:
-            return await wrapped
+            return await asyncio.shield(wrapped)
         finally:
             if listener is not None:
                 self._listeners.get(sim_id, set()).discard(listener)

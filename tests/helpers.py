@@ -89,3 +89,13 @@ class SlowTrainingSim(CounterSim):
                 progress("fitting", i, 3)
             cls.release.wait(timeout=0.2 if i < 2 else 30)
         return {"trained": 1}
+
+
+class QueuedSim(CounterSim):
+    """Trains instantly, but waits in the training queue behind ``SlowTrainingSim``."""
+
+    id = "queued"
+
+    @classmethod
+    def config(cls):
+        return ("queued", id(SlowTrainingSim.release))

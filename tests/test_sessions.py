@@ -256,3 +256,22 @@ def test_a_state_command_that_restarts_the_episode_allows_run_again(ws_client):
         ws.send_json({"type": "run", "fps": 0})
         frames, done = frames_until_done(ws)
         assert len(frames) == 2 and done["summary"]["steps"] == 2
+
+
+def test_a_visitor_leaving_never_cancels_queued_training(app_factory, tmp_path):
+    from helpers import QueuedSim, SlowTrainingSim
+    app = app_factory(models_dir=tmp_path / "models")
+    app.state.runtime.sims.update(slow=SlowTrainingSim, queued=QueuedSim)
+    SlowTrainingSim.release.clear()
+    with TestClient(app) as c:
+        with c.websocket_connect("/ws/sims/slow") as ws:
+            assert recv(ws)["type"] == "progress"        # the slow sim holds the trainer
+        with c.websocket_connect("/ws/sims/queued") as ws:
+            assert recv(ws)["type"] == "progress"        # queued behind it; the tab closes
+        SlowTrainingSim.release.set()
+        with c.websocket_connect("/ws/sims/queued") as ws:
+            msg = recv(ws)
+            while msg["type"] == "progress":
+                msg = recv(ws)
+            assert msg["type"] == "ready"
+        assert c.get("/healthz").json()["models"]["queued"] == "ready"
