@@ -1,7 +1,6 @@
 """The app factory: settings in, a wired FastAPI app out. Only wiring lives here."""
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 from contextlib import asynccontextmanager
@@ -17,7 +16,7 @@ import sims
 from sims.cache import ModelCache
 
 from .db import Database
-from .routers import chapters, health, instructor, quizzes, students
+from .routers import chapters, health, instructor, labs, pages, quizzes, students
 from .routers import sims as sims_router
 from .runtime import SimRuntime
 from .settings import Settings
@@ -28,8 +27,6 @@ STATIC_DIR = ROOT / "static"
 #: any request body over this is refused with 413 before it is read (lab code has its own 64 KiB cap)
 MAX_BODY_BYTES = 1024 * 1024
 
-#: routers written alongside this module; each is included when its module exists
-OPTIONAL_ROUTERS = ("server.routers.pages", "server.routers.labs")
 
 
 def instructor_token(settings: Settings) -> str:
@@ -102,7 +99,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "/ws/sims/{id}) and sandboxed code labs.")
     app.state.settings = settings
     app.state.db = Database(settings.db_url)
-    app.state.runtime = SimRuntime(ModelCache(settings.models_path), sims.available())
+    app.state.runtime = SimRuntime(ModelCache(settings.models_path), sims.all_sims())
     app.state.live_sessions = {}
     app.state.grader = None
     app.state.instructor_token = settings.instructor_token
@@ -131,13 +128,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                            "send less."}, status_code=413)
         return await call_next(request)
 
-    for module in (health, chapters, quizzes, students, sims_router, instructor):
+    for module in (health, chapters, quizzes, students, sims_router, labs, instructor, pages):
         app.include_router(module.router)
-    for name in OPTIONAL_ROUTERS:
-        try:
-            app.include_router(importlib.import_module(name).router)
-        except ModuleNotFoundError as e:
-            if e.name != name:
-                raise
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app

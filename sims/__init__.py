@@ -25,12 +25,6 @@ def load(sim_id: str) -> type[Sim]:
     return getattr(importlib.import_module(module), cls)
 
 
-def available() -> dict[str, type[Sim]]:
-    """Every sim whose module imports; sims still being written are skipped."""
-    out = {}
-    for sim_id in SIMS:
-        try:
-            out[sim_id] = load(sim_id)
-        except ImportError:
-            continue
-    return out
+def all_sims() -> dict[str, type[Sim]]:
+    """Every sim, in chapter order (an import error in one is an error here)."""
+    return {sim_id: load(sim_id) for sim_id in SIMS}

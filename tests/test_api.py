@@ -162,3 +162,17 @@ def test_self_study_has_no_join_code(client):
     r = client.get("/api/instructor/join-code",
                    headers={"Authorization": "Bearer instructor-secret-for-tests"})
     assert r.status_code == 404 and "--class-mode" in r.json()["detail"]
+
+
+def test_sims_list_all_seven_with_schemas_and_commands(client):
+    sims = client.get("/api/sims").json()
+    assert [s["id"] for s in sims] == ["road", "bounds", "rock", "wind", "gail", "denoise", "bench"]
+    by_id = {s["id"]: s for s in sims}
+    assert by_id["road"]["params"]["epsilon"]["default"] == 0.06
+    assert by_id["road"]["params"]["method"]["choices"] == ["bc", "dagger"]
+    assert by_id["bench"]["params"]["noise"]["default"] == 0.05
+    assert by_id["wind"]["params"]["wind"]["default"] == 0.8
+    assert by_id["bounds"]["params"]["max_horizon"]["default"] == 200
+    assert set(by_id["denoise"]["params"]) >= {"sampler", "steps"}
+    assert set(by_id["rock"]["params"]) >= {"policy", "cars"}
+    assert all("evaluate" in s["commands"] for s in sims)
