@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,6 +30,7 @@ import numpy as np
 
 from . import bench_policies as bp
 from . import bench_world as bw
+from .learn import ddpm
 from .base import CommandError, Param, ProgressFn, Sim, no_progress
 
 METHODS = ("bc", "dagger", "diffusion", "gmm", "cvae", "diffusion_dagger")
@@ -37,6 +39,7 @@ METHOD_LABELS = {"bc": "BC", "dagger": "DAgger", "diffusion": "Diffusion",
                  "diffusion_dagger": "Diffusion + DAgger"}
 #: the trail in a frame keeps every TRAIL_EVERY-th position
 TRAIL_EVERY = 3
+_FORKS = {1.0: "left", -1.0: "right"}
 
 
 def _code_hash() -> str:
@@ -60,6 +63,157 @@ class BenchConfig:
 
 def _r(v: float, nd: int = 3) -> float:
     return round(float(v), nd)
+
+
+# ---- the live car, one at a time, in plain Python floats ------------------------------------
+# ``evaluate`` drives hundreds of cars through the vectorised functions of bench_world; a live
+# session drives one, where every numpy call on a 1-element array costs a microsecond or two.
+# The functions below repeat the same arithmetic on Python floats, reading the same table, so
+# the live car follows the vectorised one to rounding (tests/sims/test_bench.py checks it).
+
+_COL = [bw._TABLE[:, k].tolist() for k in range(bw._TABLE.shape[1])]    # c, c′, c″, d, d′
+_DCOL = [bw._STEP[:, k].tolist() for k in range(bw._STEP.shape[1])]
+_INV_DX, _J0, _JMAX = 1 / bw._DX, bw._X0 / bw._DX, len(bw._GRID) - 1.0
+_AHEAD = bw._OBS_AHEAD.tolist()
+_W = bw.W0
+
+
+def _at(x: float, col: int) -> float:
+    """Column ``col`` of ``bw.lookup`` at one x, as bw.lookup computes it."""
+    j = x * _INV_DX - _J0
+    j = _JMAX if j > _JMAX else (0.0 if j < 0.0 else j)
+    i = int(j)
+    return _COL[col][i] + _DCOL[col][i] * (j - i)
+
+
+def _clip1(u: float) -> float:
+    return -1.0 if u < -1.0 else (1.0 if u > 1.0 else u)
+
+
+def _observe1(x: float, y: float, th: float) -> list:
+    """``bw.observe`` for one car, as a list of 7 floats."""
+    return [y - _at(x + _AHEAD[0], 0),
+            4 * (th - math.atan(_at(x + _AHEAD[1], 1))),
+            _at(x + _AHEAD[0], 2) * 0.5,
+            _at(x + _AHEAD[2], 2) * 0.5,
+            _at(x + _AHEAD[0], 3),
+            _at(x + _AHEAD[3], 3),
+            _at(x + _AHEAD[4], 3)]
+
+
+def _servo1(x: float, y: float, th: float, path) -> float:
+    """``bw.servo`` for one car; ``path(x′) → y′`` on floats."""
+    v = _W.speed
+    p0, p1 = path(x), path(x + v)
+    s = (p1 - p0) / v
+    dx = v / math.sqrt(1 + s * s)
+    chord = math.atan2(path(x + dx) - p0, dx)
+    heading = chord - 0.6 * _clip1(_W.servo_gain / 0.6 * (y - p0))
+    return _clip1((heading - th) / _W.omega_max)
+
+
+class _LiveSteering:
+    """A ``SteeringPolicy`` for one car: the observation in floats, one small MLP in numpy."""
+    plan: list = []
+
+    def __init__(self, policy: bp.SteeringPolicy):
+        net = policy.net
+        self.hidden = list(zip(net.Ws[:-1], net.bs[:-1]))
+        self.W_out, self.b_out = net.Ws[-1][:, 0].copy(), float(net.bs[-1][0])
+
+    def act(self, x: float, y: float, th: float, rng) -> float:
+        h = np.array(_observe1(x, y, th))
+        for W, b in self.hidden:
+            h = np.tanh(h @ W + b)
+        return _clip1(float(h @ self.W_out) + self.b_out)
+
+
+class _LiveChunk:
+    """A ``ChunkPolicy`` for one car: the sampler in numpy once per re-plan, the servo along the
+    plan in floats. Draws its latent from the policy stream exactly as ChunkPolicy does."""
+
+    def __init__(self, policy: bp.ChunkPolicy):
+        self.sampler, self.latent_dim = policy.sampler, policy.latent_dim
+        self.n_exec = policy.n_exec
+        self.latent = None
+        self.age = self.n_exec
+        self._set_plan(np.zeros(bw.CHUNK_H), 0.0)
+
+    def _set_plan(self, plan: np.ndarray, x0: float) -> None:
+        plan = np.asarray(plan, dtype=np.float64)
+        self.x0 = x0
+        self.E = (plan * bw.CHUNK_SCALE).tolist()
+        # the planned positions for the frame, as the vectorised path would draw them
+        xs = np.array([x0]) + bw.CHUNK_DX * np.arange(1, bw.CHUNK_H + 1)
+        ys = bw.centre(xs) + plan * bw.CHUNK_SCALE
+        self.plan = [[_r(a), _r(b)] for a, b in zip(xs, ys)]
+
+    def _path(self, xq: float) -> float:
+        """``bw.chunk_path`` at one x′."""
+        j = (xq - self.x0) / bw.CHUNK_DX - 1.0
+        j = bw.CHUNK_H - 1.0 if j > bw.CHUNK_H - 1.0 else (0.0 if j < 0.0 else j)
+        lo = min(int(j), bw.CHUNK_H - 2)
+        frac = j - lo
+        return _at(xq, 0) + self.E[lo] * (1 - frac) + self.E[lo + 1] * frac
+
+    def act(self, x: float, y: float, th: float, rng) -> float:
+        if self.latent is None:
+            self.latent = rng.standard_normal((1, self.latent_dim))
+        if self.age >= self.n_exec:
+            obs = np.array([_observe1(x, y, th)])
+            self._set_plan(self.sampler(obs, self.latent)[0], x)
+            self.age = 0
+        self.age += 1
+        return _servo1(x, y, th, self._path)
+
+
+class _LiveDDIM:
+    """``ddpm.sample(net, schedule, obs, 1, steps, "ddim", x_T=latent)`` — the diffusion policies'
+    sampler — with the per-step constants (ᾱ's square roots, the condition's first-layer term)
+    worked out once instead of at every denoising step of every re-plan."""
+
+    def __init__(self, weights: dict, steps: int):
+        net, schedule = ddpm.NumpyEpsNet(weights), ddpm.Schedule(int(weights["T"]))
+        self.d = net.d
+        self.W_x, self.W_c = net.W_x, (net.W_c if net.c else None)
+        self.layers = list(zip(net.Ws[1:], net.bs[1:]))
+        self.clip = schedule.clip_sample
+        ts = [int(t) for t in schedule.set_timesteps(steps)]
+        self.steps = []
+        for i, t in enumerate(ts):
+            ab, ab_p = schedule._abar(t), schedule._abar(ts[i + 1] if i + 1 < len(ts) else -1)
+            self.steps.append((net.first_bias[t], math.sqrt(1 - ab), math.sqrt(ab),
+                               math.sqrt(ab_p), math.sqrt(1 - ab_p)))
+
+    def __call__(self, obs: np.ndarray, x_T: np.ndarray) -> np.ndarray:
+        x = np.array(x_T, dtype=np.float64)
+        cond = obs @ self.W_c if self.W_c is not None else None
+        for first_bias, s_eps, s_ab, s_abp, s_eps_p in self.steps:
+            h = x @ self.W_x + first_bias                           # NumpyEpsNet.__call__
+            if cond is not None:
+                h += cond
+            for W, b in self.layers:
+                h = (h * (0.5 + 0.5 * np.tanh(0.5 * h))) @ W + b
+            x0 = np.minimum(np.maximum((x - s_eps * h) / s_ab, -self.clip), self.clip)
+            x = s_abp * x0 + s_eps_p * h                            # Schedule.ddim_step
+        return x
+
+
+#: the DDIM steps ``bp.make_policy`` gives the diffusion policies
+_DDIM_STEPS = inspect.signature(bp.make_policy).parameters["ddim_steps"].default
+
+
+def _live(entry: dict):
+    """The live driver for one trained ``models`` entry (what ``bp.make_policy`` drives)."""
+    policy = bp.make_policy(entry)
+    if isinstance(policy, bp.SteeringPolicy):
+        return _LiveSteering(policy)
+    if isinstance(policy, bp.ChunkPolicy):
+        live = _LiveChunk(policy)
+        if entry["kind"] == "diffusion":
+            live.sampler = _LiveDDIM(entry["weights"], _DDIM_STEPS)
+        return live
+    raise TypeError(f"no live path for {type(policy).__name__}")
 
 
 class BenchSim(Sim):
@@ -119,17 +273,22 @@ class BenchSim(Sim):
     def _policy(self, method: str):
         return bp.make_policy(self.models["methods"][method])
 
+    def _live_policy(self, method: str):
+        """The live car's driver: the method's policy, stepped one car at a time in floats."""
+        return _live(self.models["methods"][method])
+
     def reset(self, params: dict[str, Any], seed: int) -> dict:
         self.p = dict(params)
         self.seed = seed
         self._noise_rng, self._policy_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-        self.policy = self._policy(self.p["method"])
-        self.policy.begin(1)
+        # every skid of the episode at once: the same draws, in the same order, as one per step
+        self._skids = self._noise_rng.standard_normal(bw.W0.max_steps).tolist()
+        self.policy = self._live_policy(self.p["method"])
         x, y, th = bp.start_states(1)
-        self.x, self.y, self.th = x, y, th
+        self.x, self.y, self.th = float(x[0]), float(y[0]), float(th[0])
         self.t = 0
-        self.trail = [[_r(x[0]), _r(y[0])]]
+        self.trail = [[_r(self.x), _r(self.y)]]
         self.fork = 0.0
         self.failure: str | None = None
         self.success = False
@@ -139,53 +298,51 @@ class BenchSim(Sim):
         switch = "method" in params and params["method"] != self.p["method"]
         self.p.update(params)
         if switch:   # the new driver takes over where the car is
-            self.policy = self._policy(self.p["method"])
-            self.policy.begin(1)
+            self.policy = self._live_policy(self.p["method"])
 
     def step(self) -> dict:
         if self.done:
             return self.state()
-        w = bw.W0
-        u = self.policy.act(self.x, self.y, self.th, self._policy_rng)
-        xn, yn, thn = bw.step_cars(self.x, self.y, self.th, u, self.p["noise"], self._noise_rng)
-        if self.x[0] < w.rock_x <= xn[0]:
-            self.fork = float(np.sign(yn[0] - bw.centre(xn[0])))
+        w = _W
+        x, y, th = self.x, self.y, self.th
+        # bw.step_cars, bw.failures and the fork test of bp.drive, for one car in floats
+        u = self.policy.act(x, y, th, self._policy_rng)
+        thn = th + w.omega_max * _clip1(u)
+        xn = x + w.speed * math.cos(thn)
+        yn = y + w.speed * math.sin(thn) + self.p["noise"] * w.skid * self._skids[self.t]
+        if x < w.rock_x <= xn:
+            e = yn - _at(xn, 0)
+            self.fork = 1.0 if e > 0 else (-1.0 if e < 0 else 0.0)
         self.x, self.y, self.th = xn, yn, thn
         self.t += 1
-        departed, hit = bw.failures(xn, yn)
-        if hit[0]:
+        hit = (xn - w.rock_x) * (xn - w.rock_x) + (yn - bw.ROCK_Y) * (yn - bw.ROCK_Y) \
+            < w.rock_r ** 2
+        departed = abs(yn - _at(xn, 0)) > w.half_width + _at(xn, 3)
+        if hit:
             self.failure = "rock_hit"
-        elif departed[0]:
+        elif departed:
             self.failure = "lane_departure"
-        elif xn[0] >= w.length:
+        elif xn >= w.length:
             self.success = True
         elif self.t >= w.max_steps:
             self.failure = "timeout"
         if self.t % TRAIL_EVERY == 0 or self.done:
-            self.trail.append([_r(xn[0]), _r(yn[0])])
+            self.trail.append([_r(xn), _r(yn)])
         return self.state()
 
     @property
     def done(self) -> bool:
         return self.success or self.failure is not None
 
-    def _plan(self) -> list:
-        plan = getattr(self.policy, "plan", None)
-        if plan is None:
-            return []
-        xs = self.policy.plan_x0[0] + bw.CHUNK_DX * np.arange(1, bw.CHUNK_H + 1)
-        ys = bw.centre(xs) + plan[0] * bw.CHUNK_SCALE
-        return [[_r(a), _r(b)] for a, b in zip(xs, ys)]
-
     def state(self) -> dict:
         return {
             "t": self.t,
             "method": self.p["method"],
             "noise": _r(self.p["noise"], 4),
-            "car": {"x": _r(self.x[0]), "y": _r(self.y[0]), "heading": _r(self.th[0], 4)},
+            "car": {"x": _r(self.x), "y": _r(self.y), "heading": _r(self.th, 4)},
             "trail": self.trail,
-            "plan": self._plan(),
-            "fork": {1.0: "left", -1.0: "right"}.get(self.fork),
+            "plan": self.policy.plan,
+            "fork": _FORKS.get(self.fork),
             "failure": self.failure,
             "success": self.success,
         }
@@ -193,7 +350,7 @@ class BenchSim(Sim):
     def summary(self) -> dict:
         outcome = "success" if self.success else (self.failure or "running")
         return {"outcome": outcome, "method": self.p["method"], "steps": self.t,
-                "fork": {1.0: "left", -1.0: "right"}.get(self.fork)}
+                "fork": _FORKS.get(self.fork)}
 
     # ---- evaluation -----------------------------------------------------------------------
     def evaluate(self, *, progress: ProgressFn = no_progress, noise: float = 0.05,

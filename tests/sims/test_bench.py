@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from sims import bench_policies as bp
 from sims import bench_world as bw
 from sims.base import CommandError, ParamError, validate_params
 from sims.bench import METHODS, BenchSim
@@ -134,6 +135,76 @@ def test_live_steps_are_cheap(sim):
             sim.step()
             n += 1
         assert (time.perf_counter() - t) / n < budget, method
+
+
+def _reference_episode(models, method, noise, seed, switch=None):
+    """The live episode as the vectorised functions drive it (a batch of one car): every
+    (x, y, θ), the outcome and the fork. ``switch=(t, method)`` hands over after step t."""
+    w = bw.W0
+    noise_rng, policy_rng = (np.random.default_rng(s)
+                             for s in np.random.SeedSequence(seed).spawn(2))
+    policy = bp.make_policy(models["methods"][method])
+    policy.begin(1)
+    x, y, th = bp.start_states(1)
+    states, fork, outcome = [], 0.0, "timeout"
+    for t in range(1, w.max_steps + 1):
+        u = policy.act(x, y, th, policy_rng)
+        xn, yn, thn = bw.step_cars(x, y, th, u, noise, noise_rng)
+        if x[0] < w.rock_x <= xn[0]:
+            fork = float(np.sign(yn[0] - bw.centre(xn[0])))
+        x, y, th = xn, yn, thn
+        states.append((x[0], y[0], th[0]))
+        departed, hit = bw.failures(x, y)
+        if hit[0] or departed[0] or x[0] >= w.length:
+            outcome = "rock_hit" if hit[0] else "lane_departure" if departed[0] else "success"
+            break
+        if switch and t == switch[0]:
+            policy = bp.make_policy(models["methods"][switch[1]])
+            policy.begin(1)
+    return np.array(states), outcome, fork
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_live_car_drives_as_the_vectorised_functions_do(sim, method):
+    # the live step works on Python floats; it must follow the batch path to rounding
+    for seed, noise in ((0, 0.05), (1, 0.08), (2, 0.15), (3, 0.0)):
+        sim.reset({"noise": noise, "method": method}, seed)
+        states = []
+        while not sim.done:
+            sim.step()
+            states.append((sim.x, sim.y, sim.th))
+        ref, outcome, fork = _reference_episode(sim.models, method, noise, seed)
+        assert len(states) == len(ref), (seed, noise)
+        assert np.allclose(np.array(states), ref, rtol=0, atol=1e-9), (seed, noise)
+        assert sim.summary()["outcome"] == outcome and sim.fork == fork, (seed, noise)
+
+
+@pytest.mark.parametrize("switch", [("bc", "gmm"), ("diffusion", "dagger"), ("cvae", "diffusion")])
+def test_the_live_car_switches_driver_as_the_vectorised_functions_do(sim, switch):
+    first, then = switch
+    sim.reset({"noise": 0.08, "method": first}, 4)
+    states = []
+    while not sim.done:
+        sim.step()
+        states.append((sim.x, sim.y, sim.th))
+        if sim.t == 30:
+            sim.set_params({"method": then})
+    ref, outcome, fork = _reference_episode(sim.models, first, 0.08, 4, switch=(30, then))
+    assert len(states) == len(ref)
+    assert np.allclose(np.array(states), ref, rtol=0, atol=1e-9)
+    assert sim.summary()["outcome"] == outcome and sim.fork == fork
+
+
+def test_the_live_plan_is_the_chunk_being_followed(sim):
+    sim.reset({"noise": 0.05, "method": "diffusion"}, 1)
+    for _ in range(13):
+        frame = sim.step()
+    plan = np.array(frame["plan"])
+    assert plan.shape == (bw.CHUNK_H, 2)
+    x0 = sim.policy.x0                       # planned at the last re-plan (step 9)
+    assert np.allclose(plan[:, 0], x0 + bw.CHUNK_DX * np.arange(1, bw.CHUNK_H + 1), atol=1e-3)
+    assert np.allclose(plan[:, 1], bw.centre(plan[:, 0]) + np.array(sim.policy.E), atol=2e-3)
+    assert sim.reset({"noise": 0.05, "method": "bc"}, 1)["plan"] == []
 
 
 def test_switching_method_mid_episode_keeps_the_car(sim):
