@@ -140,7 +140,7 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict) ->
 
 def start(cmd: list[str], port: int, env: dict | None = None) -> subprocess.Popen:
     proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, **(env or {})},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_port(port)
     return proc
 
