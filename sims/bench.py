@@ -167,38 +167,6 @@ class _LiveChunk:
         return _servo1(x, y, th, self._path)
 
 
-class _LiveDDIM:
-    """``ddpm.sample(net, schedule, obs, 1, steps, "ddim", x_T=latent)`` — the diffusion policies'
-    sampler — with the per-step constants (ᾱ's square roots, the condition's first-layer term)
-    worked out once instead of at every denoising step of every re-plan."""
-
-    def __init__(self, weights: dict, steps: int):
-        net, schedule = ddpm.NumpyEpsNet(weights), ddpm.Schedule(int(weights["T"]))
-        self.d = net.d
-        self.W_x, self.W_c = net.W_x, (net.W_c if net.c else None)
-        self.layers = list(zip(net.Ws[1:], net.bs[1:]))
-        self.clip = schedule.clip_sample
-        ts = [int(t) for t in schedule.set_timesteps(steps)]
-        self.steps = []
-        for i, t in enumerate(ts):
-            ab, ab_p = schedule._abar(t), schedule._abar(ts[i + 1] if i + 1 < len(ts) else -1)
-            self.steps.append((net.first_bias[t], math.sqrt(1 - ab), math.sqrt(ab),
-                               math.sqrt(ab_p), math.sqrt(1 - ab_p)))
-
-    def __call__(self, obs: np.ndarray, x_T: np.ndarray) -> np.ndarray:
-        x = np.array(x_T, dtype=np.float64)
-        cond = obs @ self.W_c if self.W_c is not None else None
-        for first_bias, s_eps, s_ab, s_abp, s_eps_p in self.steps:
-            h = x @ self.W_x + first_bias                           # NumpyEpsNet.__call__
-            if cond is not None:
-                h += cond
-            for W, b in self.layers:
-                h = (h * (0.5 + 0.5 * np.tanh(0.5 * h))) @ W + b
-            x0 = np.minimum(np.maximum((x - s_eps * h) / s_ab, -self.clip), self.clip)
-            x = s_abp * x0 + s_eps_p * h                            # Schedule.ddim_step
-        return x
-
-
 #: the DDIM steps ``bp.make_policy`` gives the diffusion policies
 _DDIM_STEPS = inspect.signature(bp.make_policy).parameters["ddim_steps"].default
 
@@ -211,7 +179,7 @@ def _live(entry: dict):
     if isinstance(policy, bp.ChunkPolicy):
         live = _LiveChunk(policy)
         if entry["kind"] == "diffusion":
-            live.sampler = _LiveDDIM(entry["weights"], _DDIM_STEPS)
+            live.sampler = ddpm.DDIMSampler(entry["weights"], _DDIM_STEPS)
         return live
     raise TypeError(f"no live path for {type(policy).__name__}")
 

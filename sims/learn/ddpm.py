@@ -265,6 +265,40 @@ def sample(net: NumpyEpsNet, schedule: Schedule, cond: np.ndarray | None, n: int
     return (x, np.stack(traj)) if return_trajectory else x
 
 
+class DDIMSampler:
+    """``sample(net, schedule, cond, n, steps, "ddim", x_T=x_T)`` for live stepping: the same
+    deterministic DDIM reverse steps (η = 0) with the per-step constants (ᾱ's square roots,
+    each timestep's first-layer term) worked out once instead of at every step of every call.
+    ``DDIMSampler(weights, steps)(cond (c,) or (n, c), x_T (n, d)) → x₀ (n, d)``."""
+
+    def __init__(self, weights: dict, steps: int):
+        net, schedule = NumpyEpsNet(weights), Schedule(int(weights["T"]))
+        self.d = net.d
+        self.W_x, self.W_c = net.W_x, (net.W_c if net.c else None)
+        self.layers = list(zip(net.Ws[1:], net.bs[1:]))
+        self.clip = schedule.clip_sample
+        ts = [int(t) for t in schedule.set_timesteps(steps)]
+        self.steps = []
+        for i, t in enumerate(ts):
+            ab, ab_p = schedule._abar(t), schedule._abar(ts[i + 1] if i + 1 < len(ts) else -1)
+            self.steps.append((net.first_bias[t], math.sqrt(1 - ab), math.sqrt(ab),
+                               math.sqrt(ab_p), math.sqrt(1 - ab_p)))
+
+    def __call__(self, cond: np.ndarray | None, x_T: np.ndarray) -> np.ndarray:
+        x = np.array(x_T, dtype=np.float64)
+        cond = np.asarray(cond, dtype=np.float64) @ self.W_c if self.W_c is not None else None
+        for first_bias, s_eps, s_ab, s_abp, s_eps_p in self.steps:
+            h = x @ self.W_x + first_bias                           # NumpyEpsNet.__call__
+            if cond is not None:
+                h += cond
+            for W, b in self.layers:
+                h = (h * (0.5 + 0.5 * np.tanh(0.5 * h))) @ W + b
+            x0 = np.minimum(np.maximum((x - s_eps * h) / s_ab, -self.clip), self.clip)
+            x = s_abp * x0 + s_eps_p * h                            # Schedule.ddim_step
+        return x
+
+
+
 def config_dict(cfg: EpsNetConfig) -> dict:
     """The config as a plain dict (for caches and reports)."""
     return asdict(cfg)

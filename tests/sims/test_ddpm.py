@@ -9,6 +9,7 @@ import pytest
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
+from sims.learn import ddpm
 from sims.learn.ddpm import (EpsNetConfig, NumpyEpsNet, Schedule, denoise_step, sample,
                              train_eps_net)
 
@@ -171,3 +172,18 @@ def test_denoise_step_rejects_an_unknown_sampler(bimodal_net):
     with pytest.raises(ValueError):
         denoise_step(bimodal_net, Schedule(T), np.zeros((1, 1)), 5, 4, None, "euler",
                      np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("steps, cond_dim", [(8, 3), (10, 0), (1, 2)])
+def test_ddim_sampler_matches_the_reference_sampling_loop(steps, cond_dim):
+    """The precomputed live sampler is the same DDIM as ``sample(..., "ddim")``."""
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(-0.8, 0.8, size=(64, 4))
+    cond = rng.normal(size=(64, cond_dim)) if cond_dim else None
+    weights = ddpm.train_eps_net(x0, cond, ddpm.EpsNetConfig(hidden=16, layers=2, iters=5))
+    net, schedule = ddpm.NumpyEpsNet(weights), ddpm.Schedule(int(weights["T"]))
+    x_T = rng.standard_normal((5, 4))
+    c = rng.normal(size=(cond_dim,)) if cond_dim else None
+    expected = ddpm.sample(net, schedule, c, 5, steps, "ddim", x_T=x_T)
+    got = ddpm.DDIMSampler(weights, steps)(c, x_T)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
