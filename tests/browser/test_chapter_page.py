@@ -17,10 +17,13 @@ READY_TIMEOUT_MS = 120_000
 
 
 def _settled(page) -> None:
-    """Wait until every widget placeholder on the page has been mounted."""
+    """Wait until every widget placeholder on the page has been mounted and every stylesheet
+    has arrived (the page is not painted before its head stylesheets, so a student never sees
+    the layout a script can measure before them)."""
     page.wait_for_function(
         "() => [...document.querySelectorAll('.quiz-widget, .sim-widget, .lab-widget')]"
-        ".every(el => el.dataset.state)")
+        ".every(el => el.dataset.state) && [...document.querySelectorAll('link[rel=stylesheet]')]"
+        ".every(l => l.sheet)")
 
 
 #: reads the canvas's pixels in the page: the share of teal-ish pixels, the number of distinct
