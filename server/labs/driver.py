@@ -13,7 +13,7 @@ from contextlib import AbstractContextManager
 from datetime import datetime, timezone
 from typing import Any, Protocol
 
-from server.grader import StudentCodeError
+from server.grader import Limits, StudentCodeError
 from server.labs.harness import Context, Verdict, Wrong
 from server.labs.models import LabResult, TestResult
 from server.labs.registry import Lab
@@ -33,8 +33,8 @@ class Runner(Protocol):
     def session(self, code: str) -> AbstractContextManager[Child]: ...
 
 
-def explain(err: StudentCodeError, function: str | None) -> str:
-    """A StudentCodeError as a sentence the student can act on."""
+def explain(err: StudentCodeError, function: str | None, limits: Limits = Limits()) -> str:
+    """A StudentCodeError as a sentence the student can act on (limits quoted from ``Limits``)."""
     fn = f"`{function}`" if function else "Your code"
     detail = (err.message or "").strip()
     if len(detail) > 600:
@@ -48,12 +48,14 @@ def explain(err: StudentCodeError, function: str | None) -> str:
     if kind == "exception":
         return f"{fn} raised an exception: {detail}"
     if kind == "timeout":
-        return (f"{fn} ran out of time (the whole submission gets 2 s of CPU and 5 s of wall "
-                f"clock). An endless loop, or a loop over something large?")
+        return (f"{fn} ran out of time (the whole submission gets {limits.cpu_seconds:g} s of CPU "
+                f"and {limits.wall_seconds:g} s of wall clock). An endless loop, or a loop over "
+                f"something large?")
     if kind == "memory":
         return f"{fn} used more memory than a submission may. Are you building a huge array?"
     if kind == "output_too_large":
-        return f"{fn} returned (or printed) more than 1 MiB; return just the value asked for."
+        return (f"{fn} returned (or printed) more than {limits.output_bytes >> 20} MiB; return "
+                f"just the value asked for.")
     if kind == "crashed":
         return (f"The process running {fn} ended before it returned a value (exit(), os._exit, "
                 f"or a crash). Return the value instead.")

@@ -1,4 +1,4 @@
-from fastapi import APIRouter, HTTPException, Request, WebSocket
+from fastapi import APIRouter, Request, WebSocket
 from starlette.concurrency import run_in_threadpool
 
 from ..auth import student_for_token
@@ -63,5 +63,3 @@ def _lookup(db, token: str):
     with db.session() as s:
         return student_for_token(s, token)
 
-
-__all__ = ["router", "HTTPException"]
