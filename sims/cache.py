@@ -5,6 +5,7 @@ change to either retrains; anything else loads in milliseconds.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
 import os
@@ -30,6 +31,7 @@ def code_version(sim_cls: type[Sim]) -> str:
     return h.hexdigest()
 
 
+@functools.cache  # sources don't change under a running process; /healthz asks often
 def cache_key(sim_cls: type[Sim]) -> str:
     h = hashlib.sha256()
     h.update(repr(sim_cls.config()).encode())
