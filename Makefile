@@ -5,6 +5,9 @@ BIN    := $(VENV)/bin
 PIP    := $(BIN)/python -m pip
 # pip prints one warning per missing local index directory; keep the output readable
 PIPQ   := $(PIP) install --quiet --disable-pip-version-check
+# where `make serve` listens: `make serve PORT=8010`, `make serve HOST=0.0.0.0`
+HOST   ?= 127.0.0.1
+PORT   ?= 8000
 
 .PHONY: serve test train bench clean
 
@@ -23,7 +26,7 @@ $(VENV)/.installed-test: $(VENV)/.installed
 	touch $@
 
 serve: $(VENV)/.installed
-	$(BIN)/lecture serve
+	$(BIN)/lecture serve --host $(HOST) --port $(PORT)
 
 train: $(VENV)/.installed
 	$(BIN)/lecture train
