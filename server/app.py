@@ -16,7 +16,7 @@ import sims
 from sims.cache import ModelCache
 
 from .db import Database
-from .routers import chapters, health, instructor, labs, pages, quizzes, students
+from .routers import apidocs, chapters, health, instructor, labs, pages, quizzes, students
 from .routers import sims as sims_router
 from .runtime import SimRuntime
 from .settings import Settings
@@ -94,7 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.grader.stop()
 
     app = FastAPI(title="Imitation Learning, Part 2 — lecture server", version="1.0",
-                  lifespan=lifespan,
+                  lifespan=lifespan, docs_url=None, redoc_url=None,  # served offline: apidocs
                   description="Chapters, quizzes, live simulations (WebSocket protocol v1 at "
                               "/ws/sims/{id}) and sandboxed code labs.")
     app.state.settings = settings
@@ -128,7 +128,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                            "send less."}, status_code=413)
         return await call_next(request)
 
-    for module in (health, chapters, quizzes, students, sims_router, labs, instructor, pages):
+    for module in (apidocs, health, chapters, quizzes, students, sims_router, labs, instructor, pages):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
