@@ -1,4 +1,9 @@
-"""Storage: SQLAlchemy 2 models and the engine (SQLite in WAL mode by default)."""
+"""Storage: SQLAlchemy 2 models and the engine (SQLite in WAL mode by default).
+
+The schema is owned by the Alembic migrations in ``server/migrations``: ``Database.init()``
+upgrades the database to the newest revision at start-up (a data dir made by an older server
+is migrated in place and keeps its data). A model change needs a new revision there.
+"""
 from __future__ import annotations
 
 import secrets
@@ -6,8 +11,8 @@ from datetime import datetime, timezone
 from typing import Any, Iterator
 
 from fastapi import Request
-from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Integer, String, Text,
-                        create_engine, event)
+from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
+                        UniqueConstraint, create_engine, event)
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 
@@ -30,6 +35,15 @@ class Student(Base):
     email: Mapped[str | None] = mapped_column(String(320), nullable=True)
     token_hash: Mapped[str] = mapped_column(String(64), unique=True, index=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    #: sha256 of the personal join code of a roster student (None: registered by themselves)
+    join_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: lower-cased e-mail, how a re-imported roster row finds its student
+    email_key: Mapped[str | None] = mapped_column(String(320), nullable=True)
+    #: when the student first used their personal link (roster students only)
+    joined_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+    __table_args__ = (UniqueConstraint("join_hash", name="uq_students_join_hash"),
+                      UniqueConstraint("email_key", name="uq_students_email_key"))
 
 
 class QuizAttempt(Base):
@@ -40,6 +54,8 @@ class QuizAttempt(Base):
     choice: Mapped[int] = mapped_column(Integer)
     correct: Mapped[bool] = mapped_column(Boolean)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    __table_args__ = (Index("ix_quiz_attempts_student_quiz", "student_id", "quiz_id", "id"),)
 
 
 class ChapterVisit(Base):
@@ -68,12 +84,17 @@ class Submission(Base):
     max_score: Mapped[float] = mapped_column(Float, default=0.0)
     result: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
+    #: set when an instructor's regrade re-scored this submission
+    regraded_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+    __table_args__ = (Index("ix_submissions_lab_student", "lab_id", "student_id"),)
 
 
 class Database:
-    """The engine and session factory; ``init()`` creates tables."""
+    """The engine and session factory; ``init()`` migrates the schema to the newest revision."""
 
     def __init__(self, url: str):
+        self.url = url
         kwargs: dict[str, Any] = {}
         if url.startswith("sqlite"):
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
@@ -89,7 +110,8 @@ class Database:
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     def init(self) -> None:
-        Base.metadata.create_all(self.engine)
+        from .migrations import upgrade
+        upgrade(self.engine)
 
     def session(self) -> Session:
         return self.sessions()

@@ -1,0 +1,51 @@
+"""Alembic migrations for the lecture database, shipped inside the package.
+
+``upgrade(engine)`` brings any database to the newest revision: a fresh one gets every table,
+one made by an older server is migrated in place (its data kept). A database from before
+migrations existed (tables but no ``alembic_version``) holds exactly revision 0001's schema and
+is stamped as such first. For a developer: ``alembic -c server/migrations/alembic.ini ...``
+works too (``revision --autogenerate`` compares against ``server.db.Base``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import inspect
+from sqlalchemy.engine import Engine
+
+HERE = Path(__file__).resolve().parent
+#: the schema of the first server release, before migrations were kept
+BASELINE = "0001"
+
+
+def config(engine: Engine | None = None) -> Config:
+    cfg = Config()
+    cfg.set_main_option("script_location", str(HERE))
+    if engine is not None:
+        cfg.set_main_option("sqlalchemy.url", engine.url.render_as_string(hide_password=False)
+                            .replace("%", "%%"))
+    return cfg
+
+
+def head() -> str:
+    return ScriptDirectory.from_config(config()).get_current_head()
+
+
+def current(engine: Engine) -> str | None:
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def upgrade(engine: Engine, revision: str = "head") -> None:
+    """Migrate the database behind ``engine`` to ``revision`` (default: the newest)."""
+    cfg = config(engine)
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        tables = set(inspect(conn).get_table_names())
+        if "students" in tables and "alembic_version" not in tables:
+            command.stamp(cfg, BASELINE)
+        command.upgrade(cfg, revision)
