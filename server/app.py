@@ -18,7 +18,9 @@ from sims.cache import ModelCache
 from .db import Database
 from .routers import apidocs, chapters, health, instructor, labs, pages, quizzes, students
 from .routers import sims as sims_router
+from .ratelimit import MemoryRateLimiter
 from .runtime import SimRuntime
+from .security import SecurityMiddleware
 from .settings import Settings
 
 log = logging.getLogger("lecture")
@@ -104,6 +106,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.grader = None
     app.state.instructor_token = settings.instructor_token
     app.state.join_code = None
+    # per-process rate limits (SPEC §8); a multi-process server swaps in shared ones
+    app.state.rate_limits = {"register": MemoryRateLimiter(settings.register_limit),
+                             "quiz": MemoryRateLimiter(settings.quiz_limit)}
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -120,13 +125,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse({"detail": detail}, status_code=exc.status_code,
                             headers=getattr(exc, "headers", None))
 
-    @app.middleware("http")
-    async def _body_cap(request: Request, call_next):
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > MAX_BODY_BYTES:
-            return JSONResponse({"detail": f"The request body is over {MAX_BODY_BYTES // 1024} KiB; "
-                                           "send less."}, status_code=413)
-        return await call_next(request)
+    # security headers on every response, and every request body capped (also chunked ones)
+    app.add_middleware(SecurityMiddleware, max_body=MAX_BODY_BYTES)
 
     for module in (apidocs, health, chapters, quizzes, students, sims_router, labs, instructor, pages):
         app.include_router(module.router)

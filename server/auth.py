@@ -65,11 +65,29 @@ def current_student(creds: HTTPAuthorizationCredentials | None = Depends(bearer)
 
 
 def require_instructor(request: Request,
-                       creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
-    if not is_instructor_token(request, _token(creds)):
-        raise HTTPException(401, "This needs the instructor token (Authorization: Bearer ...; "
-                                 "see <data-dir>/instructor-token).",
-                            headers={"WWW-Authenticate": "Bearer"})
+                       creds: HTTPAuthorizationCredentials | None = Depends(bearer),
+                       db: Session = Depends(get_db)) -> None:
+    """401 without a (valid) token; 403 for a student's token: it is valid, just not enough."""
+    token = _token(creds)
+    if is_instructor_token(request, token):
+        return
+    if student_for_token(db, token) is not None:
+        raise HTTPException(403, "This is for the instructor only; a student's token cannot "
+                                 "open it.")
+    raise HTTPException(401, "This needs the instructor token (Authorization: Bearer ...; "
+                             "see <data-dir>/instructor-token).",
+                        headers={"WWW-Authenticate": "Bearer"})
+
+
+def rate_limited(name: str, key: str, request: Request, what: str) -> None:
+    """Spend one request of the app's limit ``name`` for ``key``; 429 with Retry-After."""
+    from .ratelimit import retry_after
+    limiter = request.app.state.rate_limits.get(name)
+    wait = limiter.hit(key) if limiter is not None else None
+    if wait is not None:
+        after = retry_after(wait)
+        raise HTTPException(429, f"Too many {what}; wait {after} s and try again.",
+                            headers={"Retry-After": after})
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,11 @@ class Settings(BaseModel):
     """LOUD development switch: grade even when sandbox layers are missing"""
     rate_limit_per_minute: int = 30
     """lab submissions per student per minute"""
+    register_limit: str = Field(default_factory=lambda: os.environ.get("LECTURE_REGISTER_LIMIT", "300/minute"))
+    """student creation per client address (a burst, refilled over the period; "0/minute" = off);
+    from LECTURE_REGISTER_LIMIT. A whole class behind one NAT address shares it."""
+    quiz_limit: str = Field(default_factory=lambda: os.environ.get("LECTURE_QUIZ_LIMIT", "60/minute"))
+    """quiz answers per student; from LECTURE_QUIZ_LIMIT"""
     train_on_startup: bool = True
     """train missing sim models in the background at start-up"""
     models_dir: Path | None = None

@@ -1,4 +1,5 @@
 from fastapi import APIRouter, Depends, HTTPException
+from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from .. import content
@@ -8,22 +9,38 @@ from ..db import ChapterVisit, Student, get_db
 router = APIRouter(prefix="/api", tags=["chapters"])
 
 
+class ChapterSummary(BaseModel):
+    id: int
+    title: str
+    slug: str
+    summary: str
+    sims: list[str]
+    lab: str | None
+    quiz: str | None
+
+
+class Chapter(ChapterSummary):
+    html: str
+    prev: int | None
+    next: int | None
+
+
 def _meta(ch: content.ChapterMeta) -> dict:
     return {"id": ch.id, "title": ch.title, "slug": ch.slug, "summary": ch.summary,
             "sims": ch.sims, "lab": ch.lab, "quiz": ch.quiz}
 
 
-@router.get("/lecture")
+@router.get("/lecture", response_model=content.Lecture)
 def get_lecture() -> dict:
     return content.lecture().model_dump()
 
 
-@router.get("/chapters")
+@router.get("/chapters", response_model=list[ChapterSummary])
 def list_chapters() -> list[dict]:
     return [_meta(ch) for ch in content.chapters()]
 
 
-@router.get("/chapters/{chapter_id}")
+@router.get("/chapters/{chapter_id}", response_model=Chapter)
 def get_chapter(chapter_id: int, student: Student | None = Depends(optional_student),
                 db: Session = Depends(get_db)) -> dict:
     """The chapter with its HTML; opening it with a student token marks it as opened."""

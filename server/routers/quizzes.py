@@ -1,10 +1,10 @@
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, Depends, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, StrictInt
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from .. import content
-from ..auth import current_student
+from ..auth import current_student, rate_limited
 from ..db import QuizAttempt, Student, get_db
 
 router = APIRouter(prefix="/api/quizzes", tags=["quizzes"])
@@ -21,15 +21,26 @@ class Feedback(BaseModel):
     attempt: int
 
 
-@router.get("")
+class PublicQuiz(BaseModel):
+    id: str
+    chapter: int
+    question: str
+    choices: list[str]
+
+
+@router.get("", response_model=list[PublicQuiz])
 def list_quizzes() -> list[dict]:
     """Every quiz without its key."""
     return [q.public() for q in content.quizzes()]
 
 
-@router.post("/{quiz_id}/answers", response_model=Feedback)
-def answer(quiz_id: str, body: Answer, student: Student = Depends(current_student),
+@router.post("/{quiz_id}/answers", response_model=Feedback,
+             responses={429: {"description": "too many answers from this student"}})
+def answer(quiz_id: str, body: Answer, request: Request,
+           student: Student = Depends(current_student),
            db: Session = Depends(get_db)) -> Feedback:
+    """Answer a quiz; every attempt is kept (the first one counts in the gradebook)."""
+    rate_limited("quiz", student.id, request, "quiz answers")
     try:
         quiz = content.quiz(quiz_id)
     except KeyError:
