@@ -179,12 +179,103 @@ def test_diagrams_are_html():
 
 
 @pytest.mark.parametrize("needle,cid", [
-    ("ε·H", 0), ("Ross", 0), ("Ross, Gordon", 1), ("D ∪", 1), ("no-regret", 2),
+    ("ε·H", 0), ("Ross", 0), ("Ross, Gordon", 1), ("𝒟 ∪", 1), ("no-regret", 2),
     ("CARLA", 4), ("RMA", 4), ("Ho and Ermon", 5), ("TRPO", 6), ("−log(1 − D", 6),
     ("Chi et al.", 7), ("46.9", 7), ("ACT", 7), ("Zhao", 7), ("0.08", 8),
+    # science the lecture must get right (issue: ch1, ch3, ch4, ch2)
+    ("Three of them are new compared with BC", 1), ("best", 2), ("mixture", 2),
+    ("centre of mass", 4), ("motor strength", 4), ("Lee", 4),
+    ("de Haan", 3), ("Wen et al.", 3), ("causal confusion", 3), ("copycat", 3),
+    ("occupancy measure", 5), ("Jensen–Shannon", 5), ("causal entropy", 5),
+    ("Kostrikov", 6), ("DDIM", 7), ("deterministic", 7), ("bc_chunks", None),
 ])
 def test_lecture_facts_are_taught(needle, cid):
+    if cid is None:  # a hook name, not prose: checked in the chapters' control hooks
+        assert any(f"={needle}" in content.chapter_html(c) for c in all_chapter_ids())
+        return
     assert needle in html.unescape(content.chapter_html(cid))
+
+
+def test_only_step_one_is_not_called_the_only_new_step():
+    src = html.unescape(content.chapter_html(1))
+    assert "Only step 1 is new" not in src
+
+
+def test_rma_row_lists_rma_inputs_not_lee_et_al():
+    src = html.unescape(content.chapter_html(4))
+    rma_row = next(r for r in re.findall(r"<tr>.*?</tr>", src, flags=re.S) if "RMA" in r)
+    assert "contact forces" not in rma_row and "pushes" not in rma_row
+    for factor in ("mass", "centre of mass", "motor strength", "friction", "terrain"):
+        assert factor in rma_row
+
+
+# --- formulas ---------------------------------------------------------------------------
+
+def _maths(cid: int) -> list[str]:
+    return re.findall(r"<math\b.*?</math>", content.chapter_html(cid), flags=re.S)
+
+
+@pytest.mark.parametrize("cid,needles", [
+    (5, ["<msub><mi>ρ</mi><mi>π</mi></msub>", "<munder><mi>min</mi><mi>π</mi></munder>",
+         "<munder><mi>max</mi><mi>D</mi></munder>", "<mi>𝓗</mi>"]),       # GAIL's game
+    (7, ["<msqrt><msub><mover><mi>α</mi>", "<msub><mi>ξ</mi><mi>θ</mi></msub>",  # forward, loss
+         "<msup><mi>A</mi><mrow><mi>k</mi><mo>−</mo><mn>1</mn></mrow></msup>"]),  # a DDPM step
+])
+def test_formulas_are_typeset_as_mathml(cid, needles):
+    maths = " ".join(_maths(cid))
+    for needle in needles:
+        assert needle in maths, needle
+
+
+def test_mathml_is_well_formed_and_uses_core_elements():
+    core = {"math", "mrow", "mi", "mn", "mo", "msub", "msup", "msubsup", "mfrac", "msqrt",
+            "mover", "munder", "munderover", "mspace", "mtext"}
+    for cid in all_chapter_ids():
+        for m in _maths(cid):
+            tags = re.findall(r"<(/?)([a-z]+)\b[^>]*?(/?)>", m)
+            stack = []
+            for closing, tag, selfclosing in tags:
+                assert tag in core, f"chapter {cid}: <{tag}> is not MathML Core"
+                if selfclosing:
+                    continue
+                if closing:
+                    assert stack and stack.pop() == tag, f"chapter {cid}: unbalanced <{tag}>"
+                else:
+                    stack.append(tag)
+            assert not stack, f"chapter {cid}: unclosed {stack}"
+            assert "mathvariant" not in m  # not in MathML Core: use the Unicode letter
+
+
+# --- notation: one symbol per idea --------------------------------------------------------
+
+def test_the_dataset_is_calligraphic_and_the_discriminator_plain():
+    for cid in all_chapter_ids():
+        text = html.unescape(" ".join(parse(content.chapter_html(cid)).text))
+        assert not re.search(r"\bD ←|\bD ∪|all of D\b", text), f"chapter {cid}: dataset written D"
+        if cid in (5, 6):
+            assert "𝒟" not in text.replace("the dataset as 𝒟", ""), cid
+
+
+def test_diffusion_noise_is_not_the_error_rate():
+    text = html.unescape(content.chapter_html(7))
+    assert "ε<sub>θ</sub>" not in text and "εθ" not in text
+    assert "ξ" in text
+
+
+def test_teacher_and_student_only_where_a_privileged_teacher_is_meant():
+    for cid in (5, 6):
+        text = html.unescape(" ".join(parse(content.chapter_html(cid)).text)).lower()
+        text = re.sub(r"privileged[- ]teacher", "", text)  # a pointer back to chapter 4
+        assert "teacher" not in text and "student" not in text, cid
+
+
+def test_chapter_nine_has_a_notation_box():
+    src = content.chapter_html(9)
+    assert 'class="callout callout-note notation"' in src
+    box = src[src.index('class="callout callout-note notation"'):]
+    box = box[: box.index("</aside>")]
+    for symbol in ("ε", "𝒟", "D", "ρ", "ξ", "π*", "H"):
+        assert symbol in html.unescape(box), symbol
 
 
 def test_css_styles_the_classes_the_fragments_use():
@@ -216,6 +307,34 @@ def test_quiz_shape():
         assert len(q.explanations) == len(q.choices)
         assert len(set(q.choices)) == len(q.choices)
         assert all(len(words(e)) >= 12 for e in q.explanations), q.id
+
+
+def _key_and_others(q):
+    lengths = [len(c) for c in q.choices]
+    key = lengths[q.answer]
+    others = [n for i, n in enumerate(lengths) if i != q.answer]
+    return key, others
+
+
+def test_length_gives_the_answer_away_in_no_quiz():
+    """A student who always picks the longest (or shortest) choice must not do well."""
+    qs = content.quizzes()
+    longest = [q.id for q in qs if _key_and_others(q)[0] >= max(_key_and_others(q)[1])]
+    shortest = [q.id for q in qs if _key_and_others(q)[0] <= min(_key_and_others(q)[1])]
+    assert len(longest) <= 2, f"the key is the longest choice in {longest}"
+    assert len(shortest) <= 2, f"the key is the shortest choice in {shortest}"
+    for q in qs:
+        key, others = _key_and_others(q)
+        mean = sum(others) / len(others)
+        assert 0.75 * mean <= key <= 1.3 * mean, f"{q.id}: key {key} chars vs others' mean {mean:.0f}"
+
+
+def test_explanations_do_not_repeat_the_verdict():
+    """The quiz widget prints "Correct." / "Not quite." itself; an explanation that starts
+    with a verdict would print it twice."""
+    for q in content.quizzes():
+        for e in q.explanations:
+            assert not re.match(r"(correct|right|wrong|incorrect|not quite)\b", e.strip(), re.I), q.id
 
 
 def test_correct_answer_position_varies():
