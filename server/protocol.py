@@ -18,8 +18,14 @@ MAX_MESSAGES_PER_SECOND = 200
 MAX_FPS = 240.0
 DEFAULT_FPS = 30.0
 
+#: ``episode_over``: ``run`` or ``step`` after the episode ended (send ``reset``). Added to v1
+#: additively: before it, the same refusal came as ``bad_message`` with the same message text.
 ErrorCode = Literal["bad_message", "bad_params", "unknown_command", "busy", "rate_limited",
-                    "too_large"]
+                    "too_large", "episode_over"]
+ERROR_CODES: tuple[str, ...] = ErrorCode.__args__  # type: ignore[attr-defined]
+#: what a ``progress`` message reports: model training before ``ready``, or a running command
+ProgressKind = Literal["training", "command"]
+PROGRESS_KINDS: tuple[str, ...] = ProgressKind.__args__  # type: ignore[attr-defined]
 
 
 class _Msg(BaseModel):
@@ -98,8 +104,51 @@ class ParamSchema(_Msg):
     help: str | None = None
 
 
+class CommandSpec(_Msg):
+    """One command a sim's socket answers (``evaluate`` included)."""
+    label: str
+    """the button's text"""
+    help: str = ""
+    args: dict[str, Any]
+    """JSON Schema (an object) of the arguments; every one has a default"""
+    with_params: bool = False
+    """the sim's params may be given too (the episode's values stand in for the others)"""
+    returns_state: bool = False
+    """the command changes the live episode: it is paused, and a fresh ``frame`` follows"""
+    server: bool = False
+    """handled by the server rather than the sim (e.g. a 3-D view)"""
+
+
+class EvaluateSpec(_Msg):
+    label: str
+    """the evaluate button's text, e.g. "Run 200 episodes" """
+    heading: str
+    """the results table's heading, e.g. "Results over 200 episodes" """
+    args: dict[str, ParamSchema]
+    """evaluate's own arguments besides the sim's params and ``seed``"""
+
+
+class SimManifest(_Msg):
+    """Everything a sim declares about itself (``Sim.manifest()``), published by ``ready``
+    and ``GET /api/sims``; the front end builds the widget from it and restates nothing."""
+    id: str
+    title: str
+    chapter: int
+    params: dict[str, ParamSchema]
+    commands: dict[str, CommandSpec]
+    """command name → spec, in button order; ``evaluate`` first"""
+    evaluate: EvaluateSpec
+    labels: dict[str, str]
+    """display names of ids (param choices, methods in evaluate results)"""
+    state: dict[str, Any] | None
+    """JSON Schema of every ``frame.state``"""
+    scene: dict[str, Any] | None
+    """JSON Schema of ``ready.scene``"""
+
+
 class Ready(_Msg):
-    """First message on connect: the sim's params, their schema, commands and static scene."""
+    """First message on connect: the sim's params, their schema, commands and static scene,
+    and (added to v1) the whole manifest."""
     type: Literal["ready"] = "ready"
     protocol: Literal[1] = PROTOCOL_VERSION
     sim: str
@@ -107,6 +156,7 @@ class Ready(_Msg):
     schema_: dict[str, ParamSchema] = Field(alias="schema")
     commands: list[str]
     scene: dict[str, Any]
+    manifest: SimManifest | None = None
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
@@ -125,12 +175,17 @@ class Done(_Msg):
 
 
 class Progress(_Msg):
-    """Long work under way (training, evaluation); ``data`` may carry partial results."""
+    """Long work under way (training, evaluation); ``data`` may carry partial results.
+
+    Added to v1: ``kind`` says whether models are training (before ``ready``) or a command
+    runs, and ``command`` names that command."""
     type: Literal["progress"] = "progress"
     task: str
     done: int
     total: int
     data: dict[str, Any] | None = None
+    kind: ProgressKind | None = None
+    command: str | None = None
 
 
 class Result(_Msg):

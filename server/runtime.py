@@ -18,6 +18,8 @@ from sims.cache import ModelCache
 log = logging.getLogger("lecture.runtime")
 
 Listener = Callable[[str, int, int], None]
+#: ``factory(session)`` → an observer for that session (see ``server.sessions``), or None
+ObserverFactory = Callable[[Any], Any]
 
 
 class SimRuntime:
@@ -29,6 +31,33 @@ class SimRuntime:
         self._progress: dict[str, tuple[str, int, int]] = {}
         self._listeners: dict[str, set[Listener]] = {}
         self._lock = threading.Lock()
+        #: sim id → name → ``server.sessions.ServerCommand`` (see ``register_command``)
+        self.server_commands: dict[str, dict[str, Any]] = {}
+        #: sim id → observer factories called for each new session of that sim
+        self.observer_factories: dict[str, list[ObserverFactory]] = {}
+
+    # ---- extensions of the sessions (docs/SIM_GUIDE.md) -----------------------------------
+    def register_command(self, sim_id: str, name: str, command: Any) -> None:
+        """Answer ``command`` ``name`` on every new socket of ``sim_id`` with a
+        ``server.sessions.ServerCommand``; it appears in that sim's manifest."""
+        if sim_id not in self.sims:
+            raise KeyError(f"unknown simulation {sim_id!r}; known: {sorted(self.sims)}")
+        if name == "evaluate" or name in self.sims[sim_id].commands:
+            raise ValueError(f"{sim_id} already has a command {name!r}")
+        self.server_commands.setdefault(sim_id, {})[name] = command
+
+    def add_observer(self, sim_id: str, factory: ObserverFactory) -> None:
+        """Call ``factory(session)`` for every new session of ``sim_id``; a non-None result
+        joins ``session.observers``."""
+        if sim_id not in self.sims:
+            raise KeyError(f"unknown simulation {sim_id!r}; known: {sorted(self.sims)}")
+        self.observer_factories.setdefault(sim_id, []).append(factory)
+
+    def manifest(self, sim_id: str) -> dict:
+        """A sim's manifest with the server commands registered for it."""
+        m = self.sims[sim_id].manifest()
+        m["commands"].update({n: c.spec() for n, c in self.server_commands.get(sim_id, {}).items()})
+        return m
 
     # ---- status ---------------------------------------------------------------------------
     def status(self) -> dict[str, str]:

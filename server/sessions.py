@@ -1,9 +1,19 @@
 """The session runner: paces one sim over one WebSocket (SPEC §5).
 
-One ``SimSession`` per connection. A receive loop validates every client message and
-answers errors without dropping the socket; a run task steps the sim and sends frames at
-the requested rate; long commands (``evaluate``) run on a worker thread against a private
-copy of the sim so the live episode keeps streaming. Everything is torn down on disconnect.
+One ``SimSession`` per connection. A receive loop parses every client message and answers
+errors without dropping the socket; a run task steps the sim and sends frames at the
+requested rate; long commands (``evaluate``) run on a worker thread against a private copy
+of the sim so the live episode keeps streaming. Everything is torn down on disconnect.
+
+The sim validates its own params and command arguments (``sims.base``); the runner only maps
+its errors to protocol codes. Two extension points (docs/SIM_GUIDE.md):
+
+* ``session.observers``: objects told about the episode — each may define any of
+  ``on_reset(sim)``, ``on_frame(sim, step, state)``, ``on_params(params)``, ``on_phase(phase)``
+  and ``on_close()``. They run on the event loop and must be quick; an observer that raises
+  is logged and dropped, never the session.
+* ``server_commands``: commands the server answers instead of the sim (``ServerCommand``),
+  published in the manifest with ``server: true``.
 """
 from __future__ import annotations
 
@@ -13,11 +23,12 @@ import logging
 import secrets
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from typing import Any, Awaitable, Callable
 
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
-from sims.base import CommandError, ParamError, Sim, defaults, validate_params
+from sims.base import CommandError, ParamError, Sim
 
 from . import protocol as P
 
@@ -26,6 +37,8 @@ log = logging.getLogger("lecture.sessions")
 #: evaluations and other commands share a small pool: the event loop keeps the frames going
 _command_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sim-command")
 
+EPISODE_OVER = "the episode has ended; send reset to start another"
+
 
 class Phase(enum.Enum):
     IDLE = "idle"        # no episode, or paused
@@ -33,18 +46,40 @@ class Phase(enum.Enum):
     DONE = "done"        # episode ended; needs a reset
 
 
+@dataclass(frozen=True)
+class ServerCommand:
+    """A command handled by the server for one sim's sockets.
+
+    ``handler(session, args)`` is awaited on the event loop and returns the ``result`` data
+    (raise ``CommandError`` for bad arguments: the client gets ``bad_params``)."""
+
+    label: str
+    handler: Callable[["SimSession", dict[str, Any]], Awaitable[dict]]
+    help: str = ""
+    args: dict[str, Any] = field(default_factory=lambda: {"type": "object", "properties": {}})
+
+    def spec(self) -> dict:
+        return {"label": self.label, "help": self.help, "args": self.args,
+                "with_params": False, "returns_state": False, "server": True}
+
+
 class SimSession:
     def __init__(self, ws: WebSocket, sim_cls: type[Sim], models_for: Callable[..., Awaitable[Any]],
                  on_run: Callable[[], Awaitable[None]] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 server_commands: dict[str, ServerCommand] | None = None,
+                 observers: list[Any] | None = None):
         self.ws = ws
         self.sim_cls = sim_cls
         self.models_for = models_for
         self.on_run = on_run
         self.clock = clock
+        self.server_commands = dict(server_commands or {})
+        #: see the module docstring; append before or during the session
+        self.observers: list[Any] = list(observers or [])
         self.sim: Sim | None = None
         self.models: Any = None
-        self.phase = Phase.IDLE
+        self._phase = Phase.IDLE
         self.step_no = 0
         self.fps = P.DEFAULT_FPS
         self.run_task: asyncio.Task | None = None
@@ -52,6 +87,37 @@ class SimSession:
         self._send_lock = asyncio.Lock()
         self._window_start = 0.0
         self._window_count = 0
+
+    # ---- the manifest and the observers ---------------------------------------------------
+    def manifest(self) -> dict:
+        """The sim's manifest plus the server's own commands for it."""
+        m = self.sim_cls.manifest()
+        m["commands"].update({name: c.spec() for name, c in self.server_commands.items()})
+        return m
+
+    def command_names(self) -> list[str]:
+        return [*self.sim_cls.command_names(), *self.server_commands]
+
+    def notify(self, hook: str, *args: Any) -> None:
+        for obs in list(self.observers):
+            fn = getattr(obs, hook, None)
+            if fn is None:
+                continue
+            try:
+                fn(*args)
+            except Exception:
+                log.exception("observer %r failed in %s; dropped", obs, hook)
+                self.observers.remove(obs)
+
+    @property
+    def phase(self) -> Phase:
+        return self._phase
+
+    @phase.setter
+    def phase(self, value: Phase) -> None:
+        if value is not self._phase:
+            self._phase = value
+            self.notify("on_phase", value)
 
     # ---- sending --------------------------------------------------------------------------
     async def send(self, msg: P._Msg) -> None:
@@ -63,11 +129,17 @@ class SimSession:
     async def error(self, code: str, message: str) -> None:
         await self.send(P.Error(code=code, message=message))
 
-    def _progress_sender(self) -> Callable[..., None]:
+    async def send_frame(self, state: dict) -> None:
+        assert self.sim is not None
+        self.notify("on_frame", self.sim, self.step_no, state)
+        await self.send(P.Frame(step=self.step_no, state=state))
+
+    def _progress_sender(self, command: str) -> Callable[..., None]:
         loop = asyncio.get_running_loop()
 
         def progress(task: str, done: int, total: int, data: dict | None = None) -> None:
-            msg = P.Progress(task=task, done=int(done), total=int(total), data=data)
+            msg = P.Progress(task=task, done=int(done), total=int(total), data=data,
+                             kind="command", command=command)
             loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self.send(msg)))
         return progress
 
@@ -76,8 +148,8 @@ class SimSession:
         await self.ws.accept()
         try:
             def on_progress(task: str, done: int, total: int) -> None:
-                asyncio.ensure_future(self.send(P.Progress(task=f"training: {task}",
-                                                           done=done, total=total)))
+                asyncio.ensure_future(self.send(P.Progress(task=task, done=done, total=total,
+                                                           kind="training")))
             loader = asyncio.ensure_future(self.models_for(self.sim_cls.id, on_progress))
             # keep reading while the models load, so a closed tab or a flood is noticed
             while not loader.done():
@@ -92,10 +164,12 @@ class SimSession:
                     receive.cancel()
             self.models = loader.result()
             self.sim = self.sim_cls(self.models)
-            self.sim.reset(defaults(self.sim_cls.params), seed=secrets.randbelow(2**32))
+            self.sim.reset(None, seed=secrets.randbelow(2**32))
+            self.notify("on_reset", self.sim)
+            manifest = self.manifest()
             await self.send(P.Ready(sim=self.sim_cls.id, params=dict(self.sim.p),
-                                    schema={k: v.schema() for k, v in self.sim_cls.params.items()},
-                                    commands=list(self.sim_cls.commands), scene=self.sim.scene()))
+                                    schema=manifest["params"], commands=self.command_names(),
+                                    scene=self.sim.scene(), manifest=manifest))
             while True:
                 raw = await self.ws.receive()
                 if not await self._handle_raw(raw):
@@ -107,12 +181,15 @@ class SimSession:
             await self._close(1011)
         finally:
             await self._cleanup()
+            self.notify("on_close")
 
     async def _cleanup(self) -> None:
         for task in (self.run_task, self.command_task):
             if task is not None and not task.done():
                 task.cancel()
         self.run_task = self.command_task = None
+        if self._phase is Phase.RUNNING:
+            self.phase = Phase.IDLE
 
     async def _close(self, code: int) -> None:
         await self._cleanup()
@@ -163,37 +240,37 @@ class SimSession:
         await self._close(1009)
 
     async def _dispatch(self, msg: Any) -> None:
-        assert self.sim is not None
+        sim = self.sim
+        assert sim is not None
         if isinstance(msg, P.Pause):
             self._stop_running()
             return
         if isinstance(msg, P.Set):
             try:
-                changes = validate_params(self.sim_cls.params, msg.params)
+                changes = sim.set_params(msg.params)
             except ParamError as e:
                 await self.error("bad_params", str(e))
                 return
-            self.sim.set_params(changes)
+            self.notify("on_params", changes)
             return
         if self.command_task is not None and not self.command_task.done():
             await self.error("busy", "a command is still running; wait for its result")
             return
         if isinstance(msg, P.Reset):
-            try:
-                changes = validate_params(self.sim_cls.params, msg.params)
+            seed = msg.seed if msg.seed is not None else secrets.randbelow(2**32)
+            try:  # all-or-nothing: a refused reset leaves the episode as it was
+                state = sim.reset({**sim.p, **(msg.params or {})}, seed)
             except ParamError as e:
                 await self.error("bad_params", str(e))
                 return
             self._stop_running()
-            params = {**self.sim.p, **changes}
-            seed = msg.seed if msg.seed is not None else secrets.randbelow(2**32)
-            state = self.sim.reset(params, seed)
             self.step_no = 0
             self.phase = Phase.IDLE
-            await self.send(P.Frame(step=0, state=state))
+            self.notify("on_reset", sim)
+            await self.send_frame(state)
         elif isinstance(msg, P.Run):
             if self.phase is Phase.DONE:
-                await self.error("bad_message", "the episode has ended; send reset to start another")
+                await self.error("episode_over", EPISODE_OVER)
                 return
             self.fps = msg.fps
             if self.phase is not Phase.RUNNING:
@@ -203,16 +280,20 @@ class SimSession:
                     asyncio.ensure_future(self.on_run())
         elif isinstance(msg, P.Step):
             if self.phase is Phase.DONE:
-                await self.error("bad_message", "the episode has ended; send reset to start another")
+                await self.error("episode_over", EPISODE_OVER)
                 return
             self._stop_running()
             await self._advance()
         elif isinstance(msg, P.Command):
-            if msg.name not in self.sim_cls.commands:
-                await self.error("unknown_command", f"unknown command {msg.name!r}; this sim "
-                                                    f"knows {list(self.sim_cls.commands)}")
+            if msg.name in self.server_commands:
+                self.command_task = asyncio.ensure_future(self._server_command(msg.name, msg.args))
                 return
-            if msg.name in self.sim_cls.state_commands:
+            spec = self.sim_cls.commands.get(msg.name)
+            if spec is None and msg.name != "evaluate":
+                await self.error("unknown_command", f"unknown command {msg.name!r}; this sim "
+                                                    f"knows {self.command_names()}")
+                return
+            if spec is not None and spec.returns_state:
                 self._stop_running()
             self.command_task = asyncio.ensure_future(self._command(msg.name, msg.args))
 
@@ -229,7 +310,7 @@ class SimSession:
         assert self.sim is not None
         state = self.sim.step()
         self.step_no += 1
-        await self.send(P.Frame(step=self.step_no, state=state))
+        await self.send_frame(state)
         if self.sim.done:
             self.phase = Phase.DONE
             await self.send(P.Done(summary=self.sim.summary()))
@@ -258,13 +339,15 @@ class SimSession:
             self.phase = Phase.IDLE
 
     async def _command(self, name: str, args: dict) -> None:
-        assert self.sim is not None
-        progress = self._progress_sender()
-        live = name in self.sim_cls.state_commands
+        sim = self.sim
+        assert sim is not None
+        progress = self._progress_sender(name)
+        spec = self.sim_cls.commands.get(name)
+        live = spec is not None and spec.returns_state
         # evaluate works on a private instance so the live episode is untouched
-        target = self.sim if live else self.sim_cls(self.models)
+        target = sim if live else self.sim_cls(self.models)
         if not live:
-            target.p = dict(self.sim.p)
+            target.p = dict(sim.p)
         loop = asyncio.get_running_loop()
         try:
             data = await loop.run_in_executor(_command_pool, target.command, name, args, progress)
@@ -278,6 +361,18 @@ class SimSession:
         await self.send(P.Result(name=name, data=data))
         if live:
             # a state command may start a new episode (e.g. a fresh batch of samples)
-            self.phase = Phase.DONE if self.sim.done else (
+            self.phase = Phase.DONE if sim.done else (
                 Phase.IDLE if self.phase is Phase.DONE else self.phase)
-            await self.send(P.Frame(step=self.step_no, state=self.sim.state()))
+            await self.send_frame(sim.state())
+
+    async def _server_command(self, name: str, args: dict) -> None:
+        try:
+            data = await self.server_commands[name].handler(self, args)
+        except (CommandError, ParamError) as e:
+            await self.error("bad_params", str(e))
+            return
+        except Exception:
+            log.exception("server command %s on %s failed", name, self.sim_cls.id)
+            await self.error("bad_params", f"the command {name!r} failed on the server")
+            return
+        await self.send(P.Result(name=name, data=data))

@@ -1,14 +1,27 @@
-"""The contract every simulation implements, and the typed parameter schema.
+"""The contract every simulation implements: one declaration per sim.
 
-A sim is a plain Python object: no web framework, no sockets. The session runner in
-``server/sessions.py`` drives it; ``evaluate`` and the tests call it directly.
+A sim is a plain Python object: no web framework, no sockets. It states every fact about
+itself once, on its class — params, commands with their argument schemas, evaluate's
+arguments, method labels, the source modules its models depend on, typed ``State`` and
+``Scene`` models — and ``manifest()`` publishes them; the session runner
+(``server/sessions.py``), ``GET /api/sims`` and the front end read that manifest and restate
+nothing. The base class does the rest: one validation of params and command arguments, a
+template ``reset`` (defaults + given params → ``start(seed)`` → first state), and command
+dispatch. See docs/SIM_GUIDE.md.
 """
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from .params import (EVAL_SEED, Param, ParamError, defaults, params_json_schema,
+                     validate_params)
+
+__all__ = ["Command", "CommandError", "Evaluate", "EVAL_SEED", "Param", "ParamError",
+           "ProgressFn", "Sim", "StateModel", "defaults", "no_progress", "validate_params"]
 
 #: ``progress(task, done, total, data=None)`` — report long work; ``data`` (optional, JSON-ready)
 #: carries partial results that the front end may draw as they arrive.
@@ -19,119 +32,93 @@ def no_progress(task: str, done: int, total: int, data: dict | None = None) -> N
     """A progress callback that discards everything."""
 
 
-class ParamError(ValueError):
-    """A parameter value was rejected; the message is shown to the student."""
-
-
 class CommandError(ValueError):
     """A command was unknown or its arguments were bad; the message is shown to the student."""
 
 
+class StateModel(BaseModel):
+    """Base of a sim's ``State`` and ``Scene`` models: exact keys, JSON-ready values.
+
+    Field docstrings give shapes and units; ``manifest()`` publishes the JSON Schema."""
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
+
+
+class NoArgs(BaseModel):
+    """A command that takes no arguments."""
+    model_config = ConfigDict(extra="forbid")
+
+
 @dataclass(frozen=True)
-class Param:
-    """One tunable parameter of a sim, as shown in its schema and validated on every change."""
+class Command:
+    """A sim-specific command, handled by the sim's method ``cmd_<name>(args, progress)``.
 
-    type: str  # "float" | "int" | "choice" | "bool"
-    default: Any
-    min: float | None = None
-    max: float | None = None
-    choices: tuple[str, ...] | None = None
-    label: str = ""
-    #: free-text unit/help shown beside the control
-    help: str = ""
-
-    def schema(self) -> dict:
-        out: dict[str, Any] = {"type": self.type, "default": self.default}
-        if self.min is not None:
-            out["min"] = self.min
-        if self.max is not None:
-            out["max"] = self.max
-        if self.choices is not None:
-            out["choices"] = list(self.choices)
-        if self.label:
-            out["label"] = self.label
-        if self.help:
-            out["help"] = self.help
-        return out
-
-    def validate(self, name: str, value: Any) -> Any:
-        """Return the value coerced to this parameter's type, or raise ParamError."""
-        if self.type == "choice":
-            if not isinstance(value, str) or value not in (self.choices or ()):
-                raise ParamError(f"{name} must be one of {list(self.choices or ())}, got {value!r}")
-            return value
-        if self.type == "bool":
-            if not isinstance(value, bool):
-                raise ParamError(f"{name} must be true or false, got {value!r}")
-            return value
-        # numbers: bool is an int in Python, but never a valid number here
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParamError(f"{name} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ParamError(f"{name} must be a finite number, got {value!r}")
-        if self.type == "int":
-            if float(value) != int(value):
-                raise ParamError(f"{name} must be a whole number, got {value!r}")
-            value = int(value)
-        else:
-            value = float(value)
-        if self.min is not None and value < self.min:
-            raise ParamError(f"{name} must be ≥ {self.min}, got {value!r}")
-        if self.max is not None and value > self.max:
-            raise ParamError(f"{name} must be ≤ {self.max}, got {value!r}")
-        return value
-
-
-def validate_params(schema: dict[str, Param], params: dict[str, Any] | None,
-                    extra: dict[str, Param] | None = None) -> dict[str, Any]:
-    """Validate a partial parameter dict against a schema; all-or-nothing.
-
-    ``extra`` adds names that are allowed only here (e.g. ``episodes`` for ``evaluate``).
-    Raises ParamError naming the first bad entry; returns only the given keys, coerced.
+    ``args`` is a pydantic model of its arguments (defaults filled, unknown names refused);
+    with ``with_params`` any sim param may be given as well (validated as params are, the
+    episode's values standing in for the ones not given). ``returns_state``: the command
+    changes the live episode, so the runner pauses it first and sends a fresh ``frame`` after.
     """
-    if params is None:
-        return {}
-    if not isinstance(params, dict):
-        raise ParamError("params must be an object of name: value")
-    allowed = {**schema, **(extra or {})}
-    out = {}
-    for name, value in params.items():
-        if name not in allowed:
-            raise ParamError(f"unknown parameter {name!r}; known: {sorted(allowed)}")
-        out[name] = allowed[name].validate(name, value)
-    return out
+
+    label: str
+    help: str = ""
+    args: type[BaseModel] = NoArgs
+    with_params: bool = False
+    returns_state: bool = False
+
+    def spec(self, params: dict[str, Param]) -> dict:
+        schema = self.args.model_json_schema()
+        if self.with_params:
+            schema.setdefault("properties", {}).update(params_json_schema(params)["properties"])
+        return {"label": self.label, "help": self.help, "args": schema,
+                "with_params": self.with_params, "returns_state": self.returns_state}
 
 
-def defaults(schema: dict[str, Param]) -> dict[str, Any]:
-    return {name: p.default for name, p in schema.items()}
+@dataclass(frozen=True)
+class Evaluate:
+    """``evaluate``'s own arguments (besides every sim param and ``seed``) and its button.
 
+    ``what`` names the run with the defaults filled in, e.g. ``"{episodes} episodes"`` gives
+    the button "Run 200 episodes" and the table heading "Results over 200 episodes"."""
 
-#: Arguments every ``evaluate`` accepts besides the sim's own params.
-EVAL_SEED = Param("int", 0, min=0, max=2**32 - 1, label="seed")
+    args: dict[str, Param]
+    what: str = "{episodes} episodes"
+    verb: str = "Run"
+
+    def label(self) -> str:
+        return f"{self.verb} {self.what.format(**defaults(self.args))}"
+
+    def spec(self) -> dict:
+        what = self.what.format(**defaults(self.args))
+        return {"label": self.label(), "heading": f"Results over {what}",
+                "args": {k: p.schema() for k, p in self.args.items()}}
 
 
 class Sim(ABC):
     """A live, seeded simulation driven one step at a time.
 
-    Life cycle: ``models = cls.train(progress)`` (cached by the server between runs) →
-    ``sim = cls(models)`` → ``sim.reset(params, seed)`` → ``sim.step()`` until ``sim.done``.
-    All returned dicts are JSON-ready (plain floats/ints/str/lists; no numpy scalars).
-    The env code never branches on the method's *name* in a way that scripts the outcome:
-    methods differ only by the learned policy they plug in.
+    Life cycle: ``models = cls.train(progress)`` (cached by the server between runs, keyed by
+    ``config()`` and the source of ``sources``) → ``sim = cls(models)`` →
+    ``sim.reset(params, seed)`` → ``sim.step()`` until ``sim.done``. ``state()`` and ``scene()``
+    are only meaningful after ``reset``. All returned dicts are JSON-ready and validate against
+    ``State`` / ``Scene``. The env code never branches on the method's *name* in a way that
+    scripts the outcome: methods differ only by the learned policy they plug in.
     """
 
+    # ---- the declaration (class attributes; see docs/SIM_GUIDE.md) ------------------------
     id: ClassVar[str]
     title: ClassVar[str]
     chapter: ClassVar[int]
-    params: ClassVar[dict[str, Param]]
-    #: every sim has "evaluate"; sims add their own (e.g. "train_d", "sample")
-    commands: ClassVar[tuple[str, ...]] = ("evaluate",)
-    #: commands after which the runner sends a fresh ``frame`` of ``state()``
-    state_commands: ClassVar[tuple[str, ...]] = ()
-    #: extra arguments ``evaluate`` accepts (besides the sim's params and ``seed``)
-    evaluate_args: ClassVar[dict[str, Param]] = {
-        "episodes": Param("int", 100, min=1, max=2000, label="episodes"),
-    }
+    params: ClassVar[dict[str, Param]] = {}
+    #: sim-specific commands; ``evaluate`` is every sim's and declared by ``evaluation``
+    commands: ClassVar[dict[str, Command]] = {}
+    evaluation: ClassVar[Evaluate] = Evaluate(
+        {"episodes": Param("int", 100, min=1, max=2000, label="episodes")})
+    #: display names of the ids a student sees: choices of params, methods in evaluate results
+    labels: ClassVar[dict[str, str]] = {}
+    #: modules (besides the sim's own and ``sims.learn``) whose source the models depend on
+    sources: ClassVar[tuple[str, ...]] = ()
+    #: the typed frame and scene; ``None`` only for sims that have not declared them yet
+    State: ClassVar[type[StateModel] | None] = None
+    Scene: ClassVar[type[StateModel] | None] = None
 
     # ---- models -------------------------------------------------------------------------
     @classmethod
@@ -150,19 +137,57 @@ class Sim(ABC):
         #: the params of the current episode (full dict; ``reset`` replaces, ``set_params`` updates)
         self.p: dict[str, Any] = defaults(self.params)
 
+    # ---- the manifest -------------------------------------------------------------------
+    @classmethod
+    def command_names(cls) -> list[str]:
+        return ["evaluate", *cls.commands]
+
+    @classmethod
+    def manifest(cls) -> dict:
+        """Everything the front end needs to build this sim's widget, as JSON-ready data."""
+        return {
+            "id": cls.id, "title": cls.title, "chapter": cls.chapter,
+            "params": {k: p.schema() for k, p in cls.params.items()},
+            "commands": {"evaluate": {"label": cls.evaluation.label(), "help": "",
+                                      "args": params_json_schema(
+                                          {**cls.evaluation.args, "seed": EVAL_SEED}),
+                                      "with_params": True, "returns_state": False},
+                         **{name: c.spec(cls.params) for name, c in cls.commands.items()}},
+            "evaluate": cls.evaluation.spec(),
+            "labels": dict(cls.labels),
+            "state": cls.State.model_json_schema() if cls.State else None,
+            "scene": cls.Scene.model_json_schema() if cls.Scene else None,
+        }
+
     # ---- episode ------------------------------------------------------------------------
+    def validate(self, params: dict[str, Any] | None) -> dict[str, Any]:
+        """The one validation of params (all-or-nothing; raises ParamError)."""
+        return validate_params(self.params, params)
+
+    def reset(self, params: dict[str, Any] | None = None, seed: int = 0) -> dict:
+        """Start an episode: defaults overlaid with ``params`` (validated), then ``start``.
+        The same seed and params give the same frames. Returns the initial state."""
+        self.p = {**defaults(self.params), **self.validate(params)}
+        self.start(int(seed))
+        return self.state()
+
+    @abstractmethod
+    def start(self, seed: int) -> None:
+        """Set up a fresh episode from ``self.p`` and ``seed`` (all its randomness seeded)."""
+
+    def set_params(self, params: dict[str, Any] | None) -> dict[str, Any]:
+        """Validate and apply params to the running episode (sliders move live)."""
+        changes = self.validate(params)
+        self.p.update(changes)
+        self.on_params(changes)
+        return changes
+
+    def on_params(self, changes: dict[str, Any]) -> None:
+        """Hook after ``set_params`` (e.g. switch the driving policy where the car is)."""
+
     @abstractmethod
     def scene(self) -> dict:
         """Static geometry sent once in ``ready`` (road centre line, band width, ...)."""
-
-    @abstractmethod
-    def reset(self, params: dict[str, Any], seed: int) -> dict:
-        """Start an episode with full, validated params (store them in ``self.p``);
-        return the initial state. The same seed and params give the same frames."""
-
-    def set_params(self, params: dict[str, Any]) -> None:
-        """Apply validated params to the running episode (sliders move live)."""
-        self.p.update(params)
 
     @abstractmethod
     def step(self) -> dict:
@@ -182,22 +207,48 @@ class Sim(ABC):
         return {}
 
     # ---- commands -----------------------------------------------------------------------
-    def command(self, name: str, args: dict[str, Any], progress: ProgressFn = no_progress) -> dict:
-        """Run a command and return its ``result`` data. ``evaluate`` is dispatched here."""
+    def command(self, name: str, args: dict[str, Any] | None,
+                progress: ProgressFn = no_progress) -> dict:
+        """Validate a command's arguments once and run it; returns its ``result`` data."""
         if name == "evaluate":
             return self.evaluate(**self.evaluate_arguments(args), progress=progress)
-        raise CommandError(f"unknown command {name!r}; this sim knows {list(self.commands)}")
+        spec = self.commands.get(name)
+        if spec is None:
+            raise CommandError(f"unknown command {name!r}; this sim knows {self.command_names()}")
+        return getattr(self, f"cmd_{name}")(self.command_arguments(name, args), progress)
+
+    def command_arguments(self, name: str, args: dict[str, Any] | None) -> dict[str, Any]:
+        """A command's arguments, validated and with defaults (the episode's params for the
+        params a ``with_params`` command was not given)."""
+        spec = self.commands[name]
+        args = dict(args or {})
+        given: dict[str, Any] = {}
+        if spec.with_params:
+            mine = {k: args.pop(k) for k in list(args) if k in self.params}
+            try:
+                given = {**self.p, **self.validate(mine)}
+            except ParamError as e:
+                raise CommandError(str(e)) from e
+        try:
+            parsed = spec.args.model_validate(args)
+        except ValidationError as e:
+            first = e.errors()[0]
+            where = ".".join(str(p) for p in first.get("loc", ()))
+            if first.get("type") == "extra_forbidden":
+                known = sorted([*spec.args.model_fields, *(self.params if spec.with_params else ())])
+                raise CommandError(f"{name} does not take {where!r}; it takes {known}") from None
+            raise CommandError(f"{name}: {where}: {first.get('msg')}" if where
+                               else f"{name}: {first.get('msg')}") from None
+        return {**given, **parsed.model_dump()}
 
     def evaluate_arguments(self, args: dict[str, Any] | None) -> dict[str, Any]:
         """Validate ``evaluate``'s args: any sim param, the sim's evaluate args and ``seed``."""
+        extra = {**self.evaluation.args, "seed": EVAL_SEED}
         try:
-            given = validate_params(self.params, args, {**self.evaluate_args, "seed": EVAL_SEED})
+            given = validate_params(self.params, args, extra)
         except ParamError as e:
             raise CommandError(str(e)) from e
-        out = {**defaults(self.params), **{k: p.default for k, p in self.evaluate_args.items()},
-               "seed": 0}
-        out.update(given)
-        return out
+        return {**defaults(self.params), **defaults(extra), **given}
 
     @abstractmethod
     def evaluate(self, *, progress: ProgressFn = no_progress, **kwargs: Any) -> dict:

@@ -20,7 +20,6 @@ which method is driving. What emerges (``evaluate`` measures it):
 """
 from __future__ import annotations
 
-import hashlib
 import inspect
 import math
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ import numpy as np
 from . import bench_policies as bp
 from . import bench_world as bw
 from .learn import ddpm
-from .base import CommandError, Param, ProgressFn, Sim, no_progress
+from .base import Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 
 METHODS = ("bc", "dagger", "diffusion", "gmm", "cvae", "diffusion_dagger")
 METHOD_LABELS = {"bc": "BC", "dagger": "DAgger", "diffusion": "Diffusion",
@@ -42,14 +41,6 @@ TRAIL_EVERY = 3
 _FORKS = {1.0: "left", -1.0: "right"}
 
 
-def _code_hash() -> str:
-    """The policies and world live beside this module; their source is part of the cache key."""
-    h = hashlib.sha256()
-    for mod in (bw, bp):
-        h.update(inspect.getsource(mod).encode())
-    return h.hexdigest()[:16]
-
-
 @dataclass(frozen=True)
 class BenchConfig:
     """What the bench's models depend on."""
@@ -57,8 +48,6 @@ class BenchConfig:
     """how the six policies are trained"""
     world: bw.World = bw.W0
     """the lane, the rock and the car"""
-    code: str = field(default_factory=_code_hash)
-    """hash of sims/bench_world.py and sims/bench_policies.py"""
 
 
 def _r(v: float, nd: int = 3) -> float:
@@ -184,6 +173,57 @@ def _live(entry: dict):
     raise TypeError(f"no live path for {type(policy).__name__}")
 
 
+class Car(StateModel):
+    x: float
+    """along the lane (lane units)"""
+    y: float
+    """across the lane (lane units, + = left)"""
+    heading: float
+    """rad"""
+
+
+class BenchState(StateModel):
+    """The live car on the forked lane (lengths in lane units)."""
+    t: int
+    """steps driven"""
+    method: str
+    noise: float
+    car: Car
+    trail: list[list[float]]
+    """(n, 2): every third position so far"""
+    plan: list[list[float]]
+    """(m, 2): the current chunk's planned positions (empty for steering methods)"""
+    fork: str | None
+    """"left" / "right" once past the rock"""
+    failure: str | None
+    """"rock_hit", "lane_departure" or "timeout" once failed"""
+    success: bool
+
+
+class RockDisk(StateModel):
+    x: float
+    y: float
+    r: float
+
+
+class BenchScene(StateModel):
+    length: float
+    x: list[float]
+    """(n,): stations along the lane every 0.1"""
+    centre: list[float]
+    """(n,): centre line's y at each station"""
+    left_edge: list[float]
+    right_edge: list[float]
+    rock: RockDisk
+    expert_paths: dict[str, list[list[float]]]
+    """"left" / "right" → (m, 2) positions of that demonstrator"""
+    band_half_width: float
+    methods: dict[str, str]
+    """method id → label"""
+    chunk_methods: list[str]
+    """methods that output position chunks (their plan is drawn)"""
+
+
 class BenchSim(Sim):
     id = "bench"
     title = "The imitation bench"
@@ -193,6 +233,11 @@ class BenchSim(Sim):
                        help="each step the car skids sideways by noise × 0.6 × N(0, 1) lane units"),
         "method": Param("choice", "bc", choices=METHODS, label="Method"),
     }
+    evaluation = Evaluate({"episodes": Param("int", 200, min=1, max=2000, label="episodes")})
+    labels = METHOD_LABELS
+    #: the lane and the policies live beside this module
+    sources = ("sims.bench_world", "sims.bench_policies")
+    State, Scene = BenchState, BenchScene
 
     @classmethod
     def config(cls) -> BenchConfig:
@@ -206,7 +251,6 @@ class BenchSim(Sim):
     def __init__(self, models: Any):
         super().__init__(models)
         self._scene = None
-        self.reset(dict(self.p), 0)
 
     # ---- the static scene ----------------------------------------------------------------
     def scene(self) -> dict:
@@ -245,8 +289,7 @@ class BenchSim(Sim):
         """The live car's driver: the method's policy, stepped one car at a time in floats."""
         return _live(self.models["methods"][method])
 
-    def reset(self, params: dict[str, Any], seed: int) -> dict:
-        self.p = dict(params)
+    def start(self, seed: int) -> None:
         self.seed = seed
         self._noise_rng, self._policy_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
@@ -260,13 +303,12 @@ class BenchSim(Sim):
         self.fork = 0.0
         self.failure: str | None = None
         self.success = False
-        return self.state()
+        self.driving = self.p["method"]
 
-    def set_params(self, params: dict[str, Any]) -> None:
-        switch = "method" in params and params["method"] != self.p["method"]
-        self.p.update(params)
-        if switch:   # the new driver takes over where the car is
+    def on_params(self, changes: dict[str, Any]) -> None:
+        if self.p["method"] != self.driving:   # the new driver takes over where the car is
             self.policy = self._live_policy(self.p["method"])
+            self.driving = self.p["method"]
 
     def step(self) -> dict:
         if self.done:
@@ -323,8 +365,6 @@ class BenchSim(Sim):
     # ---- evaluation -----------------------------------------------------------------------
     def evaluate(self, *, progress: ProgressFn = no_progress, noise: float = 0.05,
                  episodes: int = 100, seed: int = 0, **_: Any) -> dict:
-        if episodes < 1:
-            raise CommandError("episodes must be at least 1")
         out = {}
         for i, m in enumerate(METHODS):
             ep = bp.drive(self._policy(m), episodes, noise, seed)

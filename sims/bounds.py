@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import road
-from .base import Param, ProgressFn, Sim, defaults, no_progress, validate_params
-from .cache import code_version
+from .base import (EVAL_SEED, Command, Evaluate, Param, ProgressFn, Sim, StateModel,
+                   no_progress)
+from .params import args_model
 from .learn.bc import zero_one_loss
 
 
@@ -69,6 +70,37 @@ def loglog_slope(hs, costs, ses=None) -> float | None:
     return float(np.polyfit(np.log(h[keep]), np.log(c[keep]), 1, w=w)[0])
 
 
+class BoundsState(StateModel):
+    """The live sweep: the fleet's mean imitation cost so far against the two bounds."""
+    h: int
+    """horizon reached (steps driven)"""
+    epsilon: float
+    max_horizon: int
+    bc_bound: float
+    """ε·h² (mistakes per episode)"""
+    dagger_bound: float
+    """ε·h (mistakes per episode)"""
+    bc_cost: float
+    """mean mistakes per BC car so far"""
+    dagger_cost: float
+    """mean mistakes per DAgger car so far"""
+
+
+class BoundsScene(StateModel):
+    min_horizon: int
+    points: int
+    """horizons measured per sweep"""
+    live_cars: int
+    """cars per policy in the live fleet"""
+    horizon_limit: int
+    """the largest max_horizon a student may pick"""
+
+
+EVALUATION = Evaluate({"episodes": Param("int", 1000, min=1, max=2000,
+                                         label="episodes per horizon")},
+                      what="{episodes} episodes per horizon")
+
+
 class BoundsSim(Sim):
     id = "bounds"
     title = "BC's quadratic vs. DAgger's linear cost"
@@ -77,13 +109,19 @@ class BoundsSim(Sim):
         "epsilon": Param("float", 0.05, min=0.001, max=0.2, label="Per-step error ε"),
         "max_horizon": Param("int", 200, min=20, max=400, label="Max horizon H"),
     }
-    commands = ("evaluate", "measure")
-    evaluate_args = {"episodes": Param("int", 1000, min=1, max=2000, label="episodes per horizon")}
+    evaluation = EVALUATION
+    commands = {"measure": Command(
+        "Measure", help="measure both policies' cost at each horizon, the points streaming in",
+        args=args_model("MeasureArgs", {**EVALUATION.args, "seed": EVAL_SEED}),
+        with_params=True)}
+    labels = {"bc": "BC", "dagger": "DAgger"}
+    #: the models are road's: its config and source are part of this cache key too
+    sources = ("sims.road",)
+    State, Scene = BoundsState, BoundsScene
 
     @classmethod
     def config(cls):
-        # the models are road's: its config and source are part of this cache key too
-        return (CFG, road.CFG, code_version(road.RoadSim))
+        return (CFG, road.CFG)
 
     @classmethod
     def train(cls, progress: ProgressFn = no_progress) -> dict:
@@ -92,15 +130,13 @@ class BoundsSim(Sim):
     def __init__(self, models: dict):
         super().__init__(models)
         self.policies = road.load_policies(models)
-        self.reset(defaults(self.params), 0)
 
     # ---- the live run: sweep H, drive a fleet of cars, accumulate their cost ----------------
     def scene(self) -> dict:
         return {"min_horizon": CFG.min_horizon, "points": CFG.points,
                 "live_cars": CFG.live_cars, "horizon_limit": self.params["max_horizon"].max}
 
-    def reset(self, params: dict, seed: int) -> dict:
-        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+    def start(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
         n = CFG.live_cars
         # one fleet of 2n cars: the first n driven by BC, the rest by DAgger
@@ -108,10 +144,6 @@ class BoundsSim(Sim):
         self.Psi = np.zeros(2 * n, np.int64)
         self.cost = np.zeros(2 * n, np.int64)
         self.h = 0
-        return self.state()
-
-    def set_params(self, params: dict) -> None:
-        self.p.update(validate_params(self.params, params))
 
     def step(self) -> dict:
         if self.done:
@@ -144,13 +176,9 @@ class BoundsSim(Sim):
         return {k: st[k] for k in ("h", "bc_cost", "dagger_cost", "bc_bound", "dagger_bound")}
 
     # ---- measurement ------------------------------------------------------------------------
-    def command(self, name: str, args: dict, progress: ProgressFn = no_progress) -> dict:
-        if name == "measure":
-            # the sliders' values, unless the command names its own
-            given = self.evaluate_arguments(args)
-            merged = {**given, **{k: v for k, v in self.p.items() if k not in (args or {})}}
-            return self.evaluate(**merged, progress=progress, task="measure")
-        return super().command(name, args, progress)
+    def cmd_measure(self, args: dict, progress: ProgressFn = no_progress) -> dict:
+        """``evaluate`` at the sliders' values (unless named), streamed as ``measure``."""
+        return self.evaluate(**args, progress=progress, task="measure")
 
     def evaluate(self, *, progress: ProgressFn = no_progress, epsilon: float = 0.05,
                  max_horizon: int = 200, episodes: int = 1000, seed: int = 0,

@@ -1,12 +1,14 @@
 """The trained-model cache: ``<data-dir>/models/<sim>-<key>.pt``.
 
-The key hashes the sim's training config and the source of the code that trains it, so a
-change to either retrains; anything else loads in milliseconds.
+The key hashes the sim's training config and the source of every module its models depend on
+(the sim's own, those it declares in ``Sim.sources`` and ``sims/learn``), so a change to any of
+them retrains; anything else loads in milliseconds.
 """
 from __future__ import annotations
 
 import functools
 import hashlib
+import importlib
 import inspect
 import os
 import tempfile
@@ -21,13 +23,20 @@ from .base import ProgressFn, Sim, no_progress
 _LEARN_DIR = Path(__file__).parent / "learn"
 
 
+def source_modules(sim_cls: type[Sim]) -> list[str]:
+    """The modules a sim's trained models depend on: its own, the ones it declares in
+    ``sources``, and the shared learning code."""
+    own = sim_cls.__module__
+    learn = sorted(f"sims.learn.{p.stem}" for p in _LEARN_DIR.glob("*.py"))
+    return list(dict.fromkeys([own, *sim_cls.sources, *learn]))
+
+
 def code_version(sim_cls: type[Sim]) -> str:
-    """Hash of the sim's module source plus the shared learning code."""
+    """Hash of the source of every module in ``source_modules``."""
     h = hashlib.sha256()
-    h.update(inspect.getsource(inspect.getmodule(sim_cls)).encode())
-    for path in sorted(_LEARN_DIR.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
+    for name in source_modules(sim_cls):
+        h.update(name.encode())
+        h.update(inspect.getsource(importlib.import_module(name)).encode())
     return h.hexdigest()
 
 

@@ -29,8 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .base import (CommandError, Param, ParamError, ProgressFn, Sim, defaults, no_progress,
-                   validate_params)
+from .base import Command, Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 from .learn import ddpm
 from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
 
@@ -125,6 +124,50 @@ def train_models(cfg: DenoiseConfig = CFG, progress: ProgressFn = no_progress) -
 
 # ---- the sim --------------------------------------------------------------------------------
 
+class Tally(StateModel):
+    left: int
+    right: int
+    valley: int
+    near_mode: int
+    total: int
+
+
+class DenoiseState(StateModel):
+    """A batch of candidate actions being denoised (actions in units of full steer, ±1)."""
+    candidates: list[float]
+    """(count,): the current noisy actions x_t"""
+    step: int
+    """reverse steps taken in this batch"""
+    steps: int
+    """reverse steps of the sampler"""
+    t: int
+    """the diffusion timestep being removed, −1 once landed"""
+    noise_level: float
+    """√(1 − ᾱ_t): the share of x_t that is still noise"""
+    landed: bool
+    batch: int
+    sampler: str
+    tally: Tally
+    """landings counted over every batch of the episode"""
+
+
+class DenoiseScene(StateModel):
+    grid: list[float]
+    """(n,): action grid of the demonstrations' density"""
+    density: list[float]
+    """(n,): the demonstrations' density on the grid"""
+    mean_action: float
+    mean_action_note: str
+    demo_mean: float
+    modes: list[float]
+    """the two demonstrated peaks [left, right]"""
+    near: float
+    valley: float
+    max_steer_deg: float
+    T: int
+    """training timesteps of the DDPM"""
+
+
 class DenoiseSim(Sim):
     id = "denoise"
     title = "Denoising into a mode"
@@ -136,9 +179,12 @@ class DenoiseSim(Sim):
                        help="DDPM was trained with 100; DDIM does well with about 10"),
         "count": Param("int", 24, min=1, max=64, label="Candidates per sample"),
     }
-    commands = ("evaluate", "sample")
-    state_commands = ("sample",)
-    evaluate_args = {"samples": Param("int", 1000, min=10, max=20000, label="samples")}
+    commands = {"sample": Command("Sample", help="drop a fresh batch of noisy candidates",
+                                  with_params=True, returns_state=True)}
+    evaluation = Evaluate({"samples": Param("int", 1000, min=10, max=20000, label="samples")},
+                          what="{samples} samples", verb="Draw")
+    labels = {"ddpm": "DDPM", "ddim": "DDIM", "mean": "Mean regression"}
+    State, Scene = DenoiseState, DenoiseScene
 
     @classmethod
     def config(cls) -> DenoiseConfig:
@@ -154,7 +200,6 @@ class DenoiseSim(Sim):
         self.schedule = ddpm.Schedule(CFG.T)
         self.net = ddpm.NumpyEpsNet(models["eps_net"])
         self.mean_action = float(NumpyMLP(models["mse"])(np.ones((1, 1)))[0, 0])
-        self.reset(defaults(self.params), 0)
 
     def scene(self) -> dict:
         lo, hi = modes(self.cfg)
@@ -168,17 +213,12 @@ class DenoiseSim(Sim):
         }
 
     # -- episode --
-    def reset(self, params: dict, seed: int) -> dict:
-        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+    def start(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
         self.batch = 0
         self.tally = {"left": 0, "right": 0, "valley": 0, "near_mode": 0, "total": 0}
+        # sampler, steps and count apply from the next batch (a batch keeps its timesteps)
         self._drop()
-        return self.state()
-
-    def set_params(self, params: dict) -> None:
-        """Sampler, steps and count apply from the next batch (a batch keeps its timesteps)."""
-        self.p.update(validate_params(self.params, params))
 
     def _drop(self) -> None:
         """A fresh batch of candidates at pure noise, with the current params."""
@@ -229,16 +269,12 @@ class DenoiseSim(Sim):
     def summary(self) -> dict:
         return {"batches": self.batch, **self.tally}
 
-    def command(self, name: str, args: dict, progress: ProgressFn = no_progress) -> dict:
-        if name == "sample":
-            try:
-                self.p.update(validate_params(self.params, args or {}))
-            except ParamError as e:
-                raise CommandError(str(e)) from e
-            self._drop()
-            return {"batch": self.batch, "count": len(self.x), "sampler": self.sampler,
+    def cmd_sample(self, args: dict, progress: ProgressFn = no_progress) -> dict:
+        """A new batch, with any params given (the sliders' values otherwise)."""
+        self.p.update({k: args[k] for k in self.params})
+        self._drop()
+        return {"batch": self.batch, "count": len(self.x), "sampler": self.sampler,
                     "steps": len(self.timesteps)}
-        return super().command(name, args, progress)
 
     # -- evaluation --
     def sample_actions(self, n: int, sampler: str, steps: int, rng: np.random.Generator):

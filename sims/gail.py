@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from .base import CommandError, Param, ProgressFn, Sim, no_progress
+from pydantic import BaseModel, ConfigDict, Field
+
+from .base import Command, Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 from .learn.gail import (Discriminator, GaussianPolicy, PPOConfig, energy_distance,
                          policy_gradient_step, reward)
 
@@ -83,14 +85,58 @@ def r4(v: float) -> float:
     return round(float(v), 4)
 
 
+class GailState(StateModel):
+    """One round of the adversarial loop (states s and actions a are dimensionless)."""
+    round: int
+    """policy steps taken"""
+    policy: list[list[float]]
+    """(pairs, 2): the current policy's (s, a) pairs, the warm dots"""
+    field: list[int]
+    """(grid·grid,): D(s, a) in percent, row-major, rows = actions from low to high"""
+    d_trained: bool
+    accuracy: float | None
+    """D's accuracy on fresh policy and held-out expert pairs (0–1), None before Train D"""
+    distance: float | None
+    """energy distance between the two clouds, None before Train D"""
+    accuracy_history: list[float]
+    distance_history: list[float]
+    theta: dict[str, float]
+    """the policy's θ₀, θ₁ and σ: a ~ N(θ₀ + θ₁·s, σ²)"""
+
+
+class GailScene(StateModel):
+    s_range: list[float]
+    """[low, high] of the state axis"""
+    a_range: list[float]
+    """[low, high] of the action axis"""
+    grid: int
+    """D's field is sampled on grid × grid points"""
+    expert: list[list[float]]
+    """(pairs, 2): the expert's demonstrated (s, a) pairs, the teal dots"""
+    max_rounds: int
+
+
+class TrainDArgs(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    steps: int = Field(GailConfig().d_steps, ge=1, le=500, strict=True,
+                       description="Adam steps of the discriminator")
+
+
 class GailSim(Sim):
     id = "gail"
     title = "GAIL: the discriminator and the adversarial loop"
     chapter = 5
     params: dict[str, Param] = {}
-    commands = ("evaluate", "train_d", "policy_step")
-    state_commands = ("train_d", "policy_step")
-    evaluate_args = {"rounds": Param("int", 30, min=1, max=200, label="rounds")}
+    commands = {
+        "train_d": Command("Train D", help="fit the discriminator to expert vs policy pairs",
+                           args=TrainDArgs, returns_state=True),
+        "policy_step": Command("Policy step", help="one PPO step on the reward −log(1 − D)",
+                               returns_state=True),
+    }
+    evaluation = Evaluate({"rounds": Param("int", 30, min=1, max=200, label="rounds")},
+                          what="{rounds} rounds")
+    labels = {"gail": "GAIL"}
+    State, Scene = GailState, GailScene
 
     @classmethod
     def config(cls) -> GailConfig:
@@ -102,7 +148,6 @@ class GailSim(Sim):
         rng = np.random.default_rng(cfg.expert_seed)
         self.z_expert = pairs(*rollout(expert(cfg), cfg.expert_episodes, rng, cfg))
         self.z_heldout = pairs(*rollout(expert(cfg), cfg.heldout_episodes, rng, cfg))
-        self.reset(dict(self.p), 0)
 
     def scene(self) -> dict:
         cfg = self.cfg
@@ -112,9 +157,8 @@ class GailSim(Sim):
                 "max_rounds": cfg.max_rounds}
 
     # ---- the adversarial loop, one piece at a time ----
-    def reset(self, params: dict[str, Any], seed: int) -> dict:
+    def start(self, seed: int) -> None:
         cfg = self.cfg
-        self.p = dict(params)
         self.rng = np.random.default_rng(seed)
         mid = [np.mean(cfg.s_range), np.mean(cfg.a_range)]
         half = [np.ptp(cfg.s_range) / 2, np.ptp(cfg.a_range) / 2]
@@ -125,7 +169,6 @@ class GailSim(Sim):
         self.accuracy_history: list[float] = []
         self.distance_history: list[float] = []
         self._sample()
-        return self.state()
 
     def _sample(self) -> None:
         """Roll out the current policy: the batch the dots show and the next steps use."""
@@ -188,17 +231,11 @@ class GailSim(Sim):
         return {"rounds": self.round, "accuracy_history": self.accuracy_history,
                 "distance_history": self.distance_history}
 
-    def command(self, name: str, args: dict[str, Any], progress: ProgressFn = no_progress) -> dict:
-        if name == "train_d":
-            steps = args.get("steps", self.cfg.d_steps)
-            if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 500:
-                raise CommandError("steps must be a whole number from 1 to 500")
-            return self.train_d(steps)
-        if name == "policy_step":
-            if args:
-                raise CommandError("policy_step takes no arguments")
-            return self.policy_step()
-        return super().command(name, args, progress)
+    def cmd_train_d(self, args: dict, progress: ProgressFn = no_progress) -> dict:
+        return self.train_d(args["steps"])
+
+    def cmd_policy_step(self, args: dict, progress: ProgressFn = no_progress) -> dict:
+        return self.policy_step()
 
     # ---- evaluate: a fresh run of ``rounds`` rounds, nothing streamed ----
     def evaluate(self, *, progress: ProgressFn = no_progress, rounds: int = 30, seed: int = 0,

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .base import Param, ProgressFn, Sim, defaults, no_progress, validate_params
+from .base import Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 from .learn.bc import Classifier, classifier_fit_fn, zero_one_loss
 from .learn.dagger import beta, dagger
 from .learn.nets import FitConfig, NumpyMLP, to_weights
@@ -287,6 +287,47 @@ def expert_state_error(policy, cfg: RoadConfig = CFG) -> float:
 
 # ---- the sim --------------------------------------------------------------------------------
 
+class RoadState(StateModel):
+    """One frame of the live car (lengths in world units, angles in radians)."""
+    step: int
+    """steps driven this episode (0 … horizon)"""
+    x: float
+    """car position, world x"""
+    y: float
+    """car position, world y"""
+    heading: float
+    """car heading (rad, world frame)"""
+    offset: float
+    """signed lateral offset from the centre line (world units, + = left)"""
+    on_road: bool
+    """|offset| within the road's half width"""
+    slipped: bool
+    """the last executed steering was a slip (a random wrong bin)"""
+    slips: int
+    mistakes: int
+    """steps whose executed steering differed from the expert's in that state"""
+    off_road_steps: int
+    crashed: bool
+    steer: int
+    """executed steering bin of the last step, −2 … 2"""
+    expert_steer: int
+    """the expert's steering bin in that state, −2 … 2"""
+    method: str
+
+
+class RoadScene(StateModel):
+    """The road, sent once."""
+    centre: list[list[float]]
+    """centre line, (horizon + 2, 2) world points"""
+    half_width: float
+    """road half width (world units)"""
+    crash_width: float
+    """crashed beyond this lateral offset (world units)"""
+    band_half_width: float
+    """half width of the band the expert's demonstrations cover (world units)"""
+    horizon: int
+
+
 class RoadSim(Sim):
     id = "road"
     title = "The slip that snowballs"
@@ -296,7 +337,9 @@ class RoadSim(Sim):
                          help="chance per step that the executed steering is a random wrong bin"),
         "method": Param("choice", "bc", choices=("bc", "dagger"), label="Policy"),
     }
-    evaluate_args = {"episodes": Param("int", 200, min=1, max=2000, label="episodes")}
+    evaluation = Evaluate({"episodes": Param("int", 200, min=1, max=2000, label="episodes")})
+    labels = {"bc": "BC", "dagger": "DAgger"}
+    State, Scene = RoadState, RoadScene
 
     @classmethod
     def config(cls) -> RoadConfig:
@@ -313,7 +356,6 @@ class RoadSim(Sim):
         points, theta = centre_line(CFG.horizon + 2)
         self.points, self.theta = points.tolist(), theta.tolist()
         self.normals = np.stack([-np.sin(theta), np.cos(theta)], axis=1).tolist()
-        self.reset(defaults(self.params), 0)
 
     def scene(self) -> dict:
         c = self.cfg
@@ -327,18 +369,13 @@ class RoadSim(Sim):
             "horizon": c.horizon,
         }
 
-    def reset(self, params: dict, seed: int) -> dict:
-        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+    def start(self, seed: int) -> None:
         # all of the episode's randomness up front: (slip draw u, which other bin) per step
         self.noise = np.random.default_rng(seed).random((self.cfg.horizon, 2)).tolist()
         self.E = self.Psi = self.s = 0
         self.t = self.slips = self.off_road = self.mistakes = 0
         self.crashed = self.slipped = False
         self.action = self.expert_action = 0
-        return self.state()
-
-    def set_params(self, params: dict) -> None:
-        self.p.update(validate_params(self.params, params))
 
     def step(self) -> dict:
         """One step of ``rollout`` for a single car, in plain Python (≈ 10 µs)."""

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .base import Param, ProgressFn, Sim, defaults, no_progress, validate_params
+from .base import Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
 
 POLICIES = ("mean", "multimodal")
@@ -274,6 +274,48 @@ def demo_swerve_commands(U: np.ndarray, side: np.ndarray, cfg: RockConfig) -> li
 
 # ---- the sim --------------------------------------------------------------------------------
 
+class RockState(StateModel):
+    """The cars of one run (lateral positions in road half-widths, + = left)."""
+    step: int
+    """steps driven (0 … steps)"""
+    y: list[float]
+    """lateral position of each car, (cars,)"""
+    crashed: list[bool]
+    """(cars,): hit the rock or left the road"""
+    at: list[int]
+    """(cars,): the step each car is at (a crashed car stays where it stopped)"""
+    plan: list[list[float]]
+    """(cars, m): where the rest of each car's current plan takes it, m < execute"""
+    replanned: bool
+    """the cars chose a new chunk at this step"""
+    policy: str
+
+
+class RockRect(StateModel):
+    step: int
+    half_length: float
+    """in steps"""
+    half_width: float
+    """in road half-widths"""
+
+
+class RockScene(StateModel):
+    steps: int
+    road_half_width: float
+    car_half_width: float
+    rock: RockRect
+    fork_step: int
+    """where the two demonstrators part"""
+    horizon: int
+    """steps per planned chunk"""
+    execute: int
+    """steps of each chunk executed before re-planning"""
+    demo_paths: list[list[float]]
+    """(demos, steps + 1): lateral positions of a few demonstrations"""
+    demo_sides: list[int]
+    """(demos,): +1 = passed left, −1 = right"""
+
+
 class RockSim(Sim):
     id = "rock"
     title = "Two good demos, one rock"
@@ -283,7 +325,10 @@ class RockSim(Sim):
                         help="mean regression (MSE) or a multimodal policy (a mixture density network)"),
         "cars": Param("int", 6, min=1, max=12, label="Cars per run"),
     }
-    evaluate_args = {"episodes": Param("int", 200, min=1, max=2000, label="episodes")}
+    evaluation = Evaluate({"episodes": Param("int", 200, min=1, max=2000, label="cars")},
+                          what="{episodes} cars")
+    labels = {"mean": "Mean regression", "multimodal": "Multimodal"}
+    State, Scene = RockState, RockScene
 
     @classmethod
     def config(cls) -> RockConfig:
@@ -299,7 +344,6 @@ class RockSim(Sim):
         self.policies = {"mean": MeanPolicy(models["mean"]),
                          "multimodal": MixturePolicy(models["multimodal"], CFG.components,
                                                      CFG.horizon, CFG.min_sigma)}
-        self.reset(defaults(self.params), 0)
 
     def scene(self) -> dict:
         c = self.cfg
@@ -311,16 +355,11 @@ class RockSim(Sim):
             "demo_paths": self.models["demo_paths"], "demo_sides": self.models["demo_sides"],
         }
 
-    def reset(self, params: dict, seed: int) -> dict:
-        self.p = {**defaults(self.params), **validate_params(self.params, params)}
+    def start(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
         self.running = self.p["policy"]
+        # both params take effect at the next reset (a run keeps its cars and policy)
         self.drive = Drive(self.policies[self.running], self.p["cars"], self.rng, self.cfg)
-        return self.state()
-
-    def set_params(self, params: dict) -> None:
-        """Both params take effect at the next reset (a run keeps its cars and policy)."""
-        self.p.update(validate_params(self.params, params))
 
     def step(self) -> dict:
         if not self.done:
@@ -355,7 +394,8 @@ class RockSim(Sim):
         at the last re-plan before the fork (the decision the demos disagree on)."""
         c = self.cfg
         k = (c.fork_step // c.execute) * c.execute
-        chunk = self.policies["mean"](observe(np.array([k]), np.zeros(1), c), self.rng)[0]
+        chunk = self.policies["mean"](observe(np.array([k]), np.zeros(1), c),
+                                      np.random.default_rng(0))[0]
         lo, hi = c.fork_step - k, min(c.rock_step - k, c.horizon)
         return float(chunk[lo:hi].mean())
 

@@ -27,7 +27,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from .base import Param, ProgressFn, Sim, no_progress
+from .base import Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 from .learn.distill import RidgeStudent, dagger_distill
 from .learn.nets import NumpyMLP
 
@@ -282,6 +282,33 @@ def r4(v: float) -> float:
 
 # ---- the sim ------------------------------------------------------------------------------------
 
+class WindState(StateModel):
+    """The robot (driven by the student) and the teacher's ghost, same start and gusts."""
+    t: int
+    """steps taken (0 … steps)"""
+    x: float
+    """the robot's lateral offset from the line (m)"""
+    ghost: float
+    """the teacher's lateral offset (m); the teacher is told the wind"""
+    wind: float
+    """the true wind force (N per kg)"""
+    estimate: float
+    """the student's estimate of the wind from its history (N per kg)"""
+    student: str
+
+
+class WindScene(StateModel):
+    dt: float
+    """seconds per step"""
+    steps: int
+    lateral_range: float
+    """the plot's lateral extent, ± this (m)"""
+    wind_range: float
+    """the wind slider's extent, ± this"""
+    history: int
+    """steps of (x, v, u) the history student sees"""
+
+
 class WindSim(Sim):
     id = "wind"
     title = "Privileged teacher, history student"
@@ -292,7 +319,10 @@ class WindSim(Sim):
         "student": Param("choice", "history", choices=("history", "memoryless"),
                          label="student", help="what the student sees"),
     }
-    evaluate_args = {"episodes": Param("int", 200, min=1, max=2000, label="episodes")}
+    evaluation = Evaluate({"episodes": Param("int", 200, min=1, max=2000, label="episodes")})
+    labels = {"history": "With history", "memoryless": "Memoryless", "teacher": "Teacher",
+              "history_bc": "History (BC)"}
+    State, Scene = WindState, WindScene
 
     @classmethod
     def config(cls) -> WindConfig:
@@ -321,20 +351,17 @@ class WindSim(Sim):
             "memoryless": Student(models["memoryless"], self.teacher, 1, 2),
             "history_bc": Student(models["history_bc"], self.teacher, self.cfg.history, 3),
         }
-        self.reset(dict(self.p), 0)
 
     def scene(self) -> dict:
         return {"dt": self.cfg.dt, "steps": self.cfg.steps, "lateral_range": 0.5,
                 "wind_range": self.params["wind"].max, "history": self.cfg.history}
 
     # ---- live episode: the robot (student) and the teacher's ghost share start and gusts ----
-    def reset(self, params: dict[str, Any], seed: int) -> dict:
-        self.p = dict(params)
+    def start(self, seed: int) -> None:
         noise = make_noise(np.random.default_rng(seed), 1, self.cfg)
         self.world = World({k: np.repeat(a, 2, axis=0) for k, a in noise.items()}, self.cfg)
         self.estimate = float(self.students[self.p["student"]].estimate(self.world.history[:1])[0])
         self.err: list[tuple[float, float]] = []
-        return self.state()
 
     def step(self) -> dict:
         if self.done:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from server import protocol as P
-from sims.base import Param, Sim
+from sims.base import Command, Param, Sim, StateModel
 
 
 def recv(ws) -> dict:
@@ -12,6 +12,18 @@ def recv(ws) -> dict:
     msg = ws.receive_json()
     P.server_adapter.validate_python(msg)
     return msg
+
+
+class CounterState(StateModel):
+    x: float
+    """position of the walker"""
+    t: int
+    """steps taken"""
+    drift: float
+
+
+class CounterScene(StateModel):
+    width: int
 
 
 class CounterSim(Sim):
@@ -23,17 +35,17 @@ class CounterSim(Sim):
     params = {"drift": Param("float", 0.0, min=-1.0, max=1.0),
               "horizon": Param("int", 20, min=1, max=10_000),
               "mode": Param("choice", "a", choices=("a", "b"))}
-    commands = ("evaluate", "bump", "rewind")
-    state_commands = ("bump", "rewind")
+    commands = {"bump": Command("Bump", returns_state=True),
+                # starts the episode over, as a sampler's "new batch" does
+                "rewind": Command("Rewind", returns_state=True)}
+    State, Scene = CounterState, CounterScene
 
     def scene(self) -> dict:
         return {"width": 1}
 
-    def reset(self, params, seed):
-        self.p = dict(params)
+    def start(self, seed):
         self.rng = np.random.default_rng(seed)
         self.x, self.t = 0.0, 0
-        return self.state()
 
     def step(self):
         self.x += self.p["drift"] + float(self.rng.normal())
@@ -50,14 +62,13 @@ class CounterSim(Sim):
     def summary(self):
         return {"final": round(self.x, 6), "steps": self.t}
 
-    def command(self, name, args, progress=None):
-        if name == "bump":
-            self.x += 100.0
-            return {"x": self.x}
-        if name == "rewind":  # starts the episode over, as a sampler's "new batch" does
-            self.t = 0
-            return {"t": 0}
-        return super().command(name, args, progress)
+    def cmd_bump(self, args, progress):
+        self.x += 100.0
+        return {"x": self.x}
+
+    def cmd_rewind(self, args, progress):
+        self.t = 0
+        return {"t": 0}
 
     def evaluate(self, *, progress=None, episodes=100, seed=0, **params):
         finals = []

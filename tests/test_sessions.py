@@ -37,6 +37,13 @@ def test_ready_comes_first_with_schema_and_scene(ws_client):
     assert ready["params"] == {"drift": 0.0, "horizon": 20, "mode": "a"}
     assert ready["commands"] == ["evaluate", "bump", "rewind"]
     assert ready["scene"] == {"width": 1}
+    manifest = ready["manifest"]
+    assert manifest == ws_client.get("/api/sims").json()[-1]
+    assert list(manifest["commands"]) == ready["commands"]
+    assert manifest["commands"]["bump"]["returns_state"] is True
+    assert manifest["commands"]["evaluate"]["returns_state"] is False
+    assert manifest["evaluate"]["label"] == "Run 100 episodes"
+    assert manifest["state"]["properties"]["t"]["description"] == "steps taken"
 
 
 def test_reset_run_streams_frames_then_done(ws_client):
@@ -146,6 +153,8 @@ def test_evaluate_reports_progress_then_result(ws_client):
         while not msgs or msgs[-1]["type"] != "result":
             msgs.append(recv(ws))
     assert [m["done"] for m in msgs if m["type"] == "progress"] == [1, 2, 3]
+    assert {(m["kind"], m["command"]) for m in msgs if m["type"] == "progress"} == {
+        ("command", "evaluate")}
     assert msgs[-1]["name"] == "evaluate" and msgs[-1]["data"]["episodes"] == 3
 
 
@@ -169,7 +178,10 @@ def test_run_after_done_asks_for_reset(ws_client):
         assert recv(ws)["type"] == "done"
         ws.send_json({"type": "run"})
         err = recv(ws)
-        assert err["type"] == "error" and "reset" in err["message"]
+        assert err["type"] == "error" and err["code"] == "episode_over"
+        assert "reset" in err["message"]   # a v1 client that reads the text still understands
+        ws.send_json({"type": "step"})
+        assert recv(ws)["code"] == "episode_over"
 
 
 def test_oversize_message_closes_with_1009(ws_client):
@@ -227,7 +239,7 @@ def test_training_never_blocks_the_server(app_factory, tmp_path):
     with TestClient(app) as c:
         with c.websocket_connect("/ws/sims/slow") as ws:
             first = recv(ws)
-            assert first["type"] == "progress" and first["task"].startswith("training")
+            assert first["type"] == "progress" and first["kind"] == "training"
             # while it trains, the HTTP side answers and the socket refuses work politely
             assert c.get("/healthz").json()["models"]["slow"] in ("training", "queued")
             ws.send_json({"type": "reset"})
@@ -275,3 +287,110 @@ def test_a_visitor_leaving_never_cancels_queued_training(app_factory, tmp_path):
                 msg = recv(ws)
             assert msg["type"] == "ready"
         assert c.get("/healthz").json()["models"]["queued"] == "ready"
+
+
+def test_command_arguments_are_validated_by_their_schema(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "command", "name": "bump", "args": {"height": 3}})
+        err = recv(ws)
+        assert err["code"] == "bad_params" and "height" in err["message"]
+        ws.send_json({"type": "command", "name": "evaluate", "args": {"episodes": 0}})
+        err = recv(ws)
+        assert err["code"] == "bad_params" and "episodes" in err["message"]
+
+
+class Recorder:
+    def __init__(self):
+        self.calls = []
+
+    def on_reset(self, sim):
+        self.calls.append(("reset", sim.p["horizon"]))
+
+    def on_frame(self, sim, step, state):
+        self.calls.append(("frame", step))
+
+    def on_params(self, params):
+        self.calls.append(("params", params))
+
+    def on_phase(self, phase):
+        self.calls.append(("phase", phase.value))
+
+    def on_close(self):
+        self.calls.append(("close",))
+
+
+def test_observers_see_resets_frames_params_phases_and_close(ws_client):
+    rec = Recorder()
+    runtime = ws_client.app.state.runtime
+    runtime.add_observer("counter", lambda session: rec)
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 2}})
+        recv(ws)
+        ws.send_json({"type": "set", "params": {"drift": 0.5}})
+        ws.send_json({"type": "run", "fps": 0})
+        frames_until_done(ws)
+    while ("close",) not in rec.calls:
+        pass
+    assert rec.calls == [("reset", 20), ("reset", 2), ("frame", 0), ("params", {"drift": 0.5}),
+                         ("phase", "running"), ("frame", 1), ("frame", 2), ("phase", "done"),
+                         ("close",)]
+
+
+def test_a_failing_observer_is_dropped_and_the_session_goes_on(ws_client):
+    class Broken:
+        def on_frame(self, sim, step, state):
+            raise RuntimeError("boom")
+
+    ws_client.app.state.runtime.add_observer("counter", lambda session: Broken())
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 2}})
+        assert recv(ws)["type"] == "frame"
+        ws.send_json({"type": "run", "fps": 0})
+        frames, _ = frames_until_done(ws)
+    assert len(frames) == 2
+
+
+def test_a_server_command_is_published_and_answered(ws_client):
+    from server.sessions import ServerCommand
+    from sims.base import CommandError
+
+    async def view(session, args):
+        if args.get("bad"):
+            raise CommandError("no such view")
+        return {"url": f"/views/{session.sim_cls.id}/{session.step_no}"}
+
+    runtime = ws_client.app.state.runtime
+    runtime.register_command("counter", "view3d", ServerCommand("3-D view", view))
+    with pytest.raises(ValueError):
+        runtime.register_command("counter", "bump", ServerCommand("clash", view))
+    assert ws_client.get("/api/sims").json()[-1]["commands"]["view3d"]["server"] is True
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        ready = recv(ws)
+        assert "view3d" in ready["commands"] and ready["manifest"]["commands"]["view3d"]["server"]
+        ws.send_json({"type": "command", "name": "view3d"})
+        assert recv(ws) == {"type": "result", "name": "view3d", "data": {"url": "/views/counter/0"}}
+        ws.send_json({"type": "command", "name": "view3d", "args": {"bad": True}})
+        assert recv(ws)["code"] == "bad_params"
+
+
+def test_live_sessions_say_since_and_whether_running(ws_client):
+    import time as _time
+    live = ws_client.app.state.live_sessions
+    with ws_client.websocket_connect("/ws/sims/counter") as ws:
+        recv(ws)
+        (entry,) = live.values()
+        assert entry["sim"] == "counter" and entry["student"] is None
+        assert abs(entry["since"] - _time.time()) < 60 and entry["running"] is False
+        ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 10_000}})
+        recv(ws)
+        ws.send_json({"type": "run", "fps": 30})
+        recv(ws)
+        assert entry["running"] is True
+        ws.send_json({"type": "pause"})
+        ws.send_json({"type": "step"})   # answered after the pause took effect
+        while recv(ws)["step"] <= 1:
+            pass
+        assert entry["running"] is False

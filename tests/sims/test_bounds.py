@@ -34,7 +34,8 @@ def test_uses_the_roads_trained_policies(sim, make_sim):
     roadsim = make_sim("road")
     for name in ("bc", "dagger"):
         assert (sim.policies[name].table == roadsim.policies[name].table).all()
-    assert bounds.BoundsSim.config()[2] == bounds.code_version(road.RoadSim)
+    from sims.cache import source_modules
+    assert "sims.road" in source_modules(bounds.BoundsSim)  # road's source keys the cache
 
 
 def test_measure_streams_points_as_they_are_computed(sim):

@@ -73,7 +73,9 @@ def test_policy_step_never_reads_the_expert_data(sim, make_sim):
     a.policy_step()
     b.policy_step()
     assert a.policy.describe() == b.policy.describe()
-    assert a.policy.describe() != gail.GailSim(sim.models).policy.describe()  # it did move
+    fresh = gail.GailSim(sim.models)
+    fresh.reset({}, 5)
+    assert a.policy.describe() != fresh.policy.describe()  # it did move
 
 
 def test_constant_reward_gives_no_push():
@@ -164,7 +166,7 @@ def test_buttons_train_d_and_step_the_policy(sim):
             sim.command("train_d", bad)
     with pytest.raises(CommandError):
         sim.command("policy_step", {"x": 1})
-    assert set(sim.state_commands) == {"train_d", "policy_step"}
+    assert {n for n, c in sim.commands.items() if c.returns_state} == {"train_d", "policy_step"}
 
 
 def test_run_streams_rounds_until_done_with_json_frames(sim):
