@@ -16,8 +16,12 @@ import time
 import traceback
 
 from . import layers, protocol
+from .limits import Limits
 
 FILENAME = "<submission>"
+#: how much of a student's own exception message is quoted back (its first line only): enough
+#: to recognise the error, too little to carry the hidden inputs out
+EXCEPTION_CHARS = 160
 
 
 class OutputTooLarge(BaseException):
@@ -71,7 +75,14 @@ def _student_traceback(exc: BaseException, limit_chars: int) -> str:
         text = str(exc)
     except BaseException:
         text = "<unprintable>"
-    lines.append(f"{type(exc).__name__}: {text[:limit_chars]}" if text else type(exc).__name__)
+    first = text.strip().split("\n", 1)[0]
+    if len(first) > EXCEPTION_CHARS or first != text.strip():
+        first = first[:EXCEPTION_CHARS] + " …"
+    try:
+        kind = str(type(exc).__name__)[:80]
+    except BaseException:
+        kind = "Exception"
+    lines.append(f"{kind}: {first}" if text else kind)
     return "\n".join(lines)[:limit_chars]
 
 
@@ -96,10 +107,11 @@ def _recv() -> dict | None:
         return None
 
 
-def _serve(applied: dict, errors: dict, limits: dict) -> None:
-    out_cap = int(limits["output_bytes"])
-    reply_stdout = int(limits["stdout_reply_bytes"])
-    msg_chars = int(limits["message_chars"])
+def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
+    limits = Limits.from_dict(limits_dict)  # the same object the parent checks against
+    out_cap = limits.output_bytes
+    reply_stdout = limits.stdout_reply_bytes
+    msg_chars = limits.message_chars
     _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid(),
            "timings_ms": {k: round(v * 1e3, 3) for k, v in layers.layers_timings.items()}})
 
@@ -159,14 +171,16 @@ def _serve(applied: dict, errors: dict, limits: dict) -> None:
             continue
         args = protocol.from_tree(msg.get("args", []))
         kwargs = protocol.from_tree(msg.get("kwargs", {}))
+        value_cap = msg.get("reply_bytes")
+        value_cap = value_cap if type(value_cap) is int and 0 < value_cap <= out_cap else out_cap
 
         def call():
             value = fn(*args, **kwargs)
             try:
-                tree = protocol.to_tree(value, max_items=out_cap // 2)
+                tree = protocol.to_tree(value, max_items=value_cap // 2)
             except protocol.FrameTooLarge:
                 return fail("output_too_large", message=f"The value returned by {name}() is larger than "
-                                                        f"{out_cap} bytes.")
+                                                        f"{value_cap} bytes.")
             except (protocol.ProtocolError, RecursionError) as e:
                 return fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}")
             return {"ok": True, "value": tree, "stdout": stdout.take(reply_stdout), "cpu": time.process_time()}
@@ -176,8 +190,8 @@ def _serve(applied: dict, errors: dict, limits: dict) -> None:
             data = protocol.dumps(reply)
         except protocol.ProtocolError as e:
             data = protocol.dumps(fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}"))
-        if len(data) > out_cap + 4 * reply_stdout + 4096:
+        if len(data) > value_cap + limits.frame_overhead:
             data = protocol.dumps(fail("output_too_large",
                                        message=f"The value returned by {name}() is {len(data)} bytes; "
-                                               f"the limit is {out_cap}."))
+                                               f"the limit is {value_cap}."))
         protocol.write_frame(layers.RESP_FD, data)

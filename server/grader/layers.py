@@ -5,7 +5,8 @@ checks the important ones again from outside, through /proc). Order matters:
 
 1. fds: keep only the request pipe (fd 3) and the result pipe (fd 4); 0-2 become /dev/null.
 2. ``setsid`` (no controlling terminal: TIOCSTI needs one).
-3. new net/mount/ipc namespaces (as root directly; when not root, inside a new user namespace).
+3. new net/mount/ipc/UTS namespaces (as root directly; when not root, inside a new user
+   namespace). The UTS namespace gets the host name "sandbox", so the host's stays unseen.
    As root the zygote enters one empty net + ipc namespace at start-up that all children
    share (see enter_shared_namespaces); the mount namespace is always per child.
 4. an empty root: a read-only, empty tmpfs becomes ``/`` through ``pivot_root`` in the new mount
@@ -39,6 +40,7 @@ from . import seccomp
 REQ_FD, RESP_FD = 3, 4
 
 CLONE_NEWNS = 0x00020000
+CLONE_NEWUTS = 0x04000000
 CLONE_NEWIPC = 0x08000000
 CLONE_NEWUSER = 0x10000000
 CLONE_NEWNET = 0x40000000
@@ -214,7 +216,8 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
     vm_size = _vm_size()
     root = os.geteuid() == 0
 
-    ns_flags = {"netns": CLONE_NEWNET, "mntns": CLONE_NEWNS, "ipcns": CLONE_NEWIPC}
+    ns_flags = {"netns": CLONE_NEWNET, "mntns": CLONE_NEWNS, "ipcns": CLONE_NEWIPC,
+                "utsns": CLONE_NEWUTS}
     if not root:  # a user namespace is the ticket to the other namespaces
         step("userns", lambda: _check(_libc.unshare(CLONE_NEWUSER), "unshare(CLONE_NEWUSER)"))
     shared = set(limits.get("shared_ns") or ()) - skip
@@ -225,6 +228,8 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
             step(name, lambda flag=flag: _check(_libc.unshare(flag), "unshare"))
         else:
             layers[name] = False
+    if layers.get("utsns"):
+        step("utsns", lambda: _check(_libc.sethostname(b"sandbox", 7), "sethostname"))
     # An empty root: pivot_root in the new mount namespace (which still allows a user
     # namespace afterwards), else a plain chroot (which forbids one).
     if layers["mntns"]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import select
 import struct
 import time
@@ -112,26 +113,143 @@ def clean_text(s: str) -> str:
     return s.replace("\x00", "\ufffd") if "\x00" in s else s
 
 
-def from_tree(tree: Any, depth: int = 0) -> Any:
-    """Inverse of :func:`to_tree`, validating everything (raises ProtocolError)."""
-    if depth > MAX_DEPTH:
-        raise ProtocolError(f"the value is nested more than {MAX_DEPTH} levels deep")
-    if isinstance(tree, str):
-        return tree if tree.isascii() else tree.encode("utf-8", "replace").decode("utf-8")
-    if tree is None or isinstance(tree, (bool, int, float)):
-        return tree
-    if isinstance(tree, list):
-        return [from_tree(v, depth + 1) for v in tree]
-    if isinstance(tree, dict):
-        if "__ndarray__" in tree:
-            return _array_from_tree(tree)
-        if "__tuple__" in tree:
-            items = tree["__tuple__"]
-            if len(tree) != 1 or not isinstance(items, list):
-                raise ProtocolError("malformed tuple")
-            return tuple(from_tree(v, depth + 1) for v in items)
-        return {from_tree(k, depth + 1): from_tree(v, depth + 1) for k, v in tree.items()}
-    raise ProtocolError("malformed value")
+# C0 controls but tab and newline, DEL, C1 controls, bidi embeddings/overrides/isolates and
+# marks, zero-width characters, the line/paragraph separators and the BOM: anything that can
+# move a terminal's cursor, ring its bell, reorder or hide text
+_UNSAFE = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u061c\u200b-\u200f\u2028-\u202e"
+                     "\u2060-\u2069\ufeff\ufff9-\ufffb\ud800-\udfff]")
+
+
+def safe_text(s: str) -> str:
+    """Untrusted text made safe to show, in a page or a terminal: :func:`clean_text`, and every
+    control, bidi and zero-width character written out as a visible escape (``\\x1b``,
+    ``\\u202e``), so feedback cannot rewrite an instructor's terminal or hide text."""
+    if s.isascii() and s.isprintable():
+        return s
+    return clean_text(_UNSAFE.sub(lambda m: _escape(m.group()), s))
+
+
+def _escape(ch: str) -> str:
+    n = ord(ch)
+    return f"\\x{n:02x}" if n < 0x100 else f"\\u{n:04x}"
+
+
+class TooComplex(ProtocolError):
+    """A reply holds more values or containers than the call may return."""
+
+
+#: the largest int a reply may carry: beyond this it cannot become a float, and trusted test
+#: code converting it would raise OverflowError
+MAX_INT = 2 ** 1023
+
+
+def from_tree(tree: Any, max_values: int | None = None, max_containers: int | None = None) -> Any:
+    """Inverse of :func:`to_tree`, validating everything (raises ProtocolError).
+
+    Iterative, with a budget: every value and every container is counted as it is rebuilt,
+    and the walk stops as soon as ``max_values`` or ``max_containers`` is passed, so a reply
+    made of a million tiny containers costs the parent a bounded amount of work. Array
+    elements count as values (they are converted by numpy, not by this loop).
+    """
+    values, containers = 1, 0
+    too_many = TooComplex(f"the value holds more than {max_values} numbers and containers")
+
+    def count(n: int) -> None:
+        nonlocal values
+        values += n  # children are counted before any of them is touched
+        if max_values is not None and values > max_values:
+            raise too_many
+
+    out: list = []
+    # a stack of (node, depth, parent, key): the rebuilt value is stored at parent[key]
+    stack: list = [(tree, 0, out, None)]
+    while stack:
+        node, depth, parent, key = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ProtocolError(f"the value is nested more than {MAX_DEPTH} levels deep")
+        if isinstance(node, str):
+            value: Any = node if node.isascii() else node.encode("utf-8", "replace").decode("utf-8")
+        elif node is None or isinstance(node, (bool, float)):
+            value = node
+        elif isinstance(node, int):
+            if not -MAX_INT <= node <= MAX_INT:
+                raise ProtocolError("an integer is too large to be converted to a float")
+            value = node
+        elif isinstance(node, (list, dict)):
+            containers += 1
+            if max_containers is not None and containers > max_containers:
+                raise TooComplex(f"the value holds more than {max_containers} lists, tuples "
+                                 f"and dicts")
+            if isinstance(node, list):
+                count(len(node))
+                value = [None] * len(node)
+                for i in range(len(node) - 1, -1, -1):
+                    stack.append((node[i], depth + 1, value, i))
+            elif "__ndarray__" in node:
+                flat = node.get("__ndarray__")
+                if isinstance(flat, list):
+                    count(len(flat))
+                value = _array_from_tree(node)
+            elif "__tuple__" in node:
+                items = node["__tuple__"]
+                if len(node) != 1 or not isinstance(items, list):
+                    raise ProtocolError("malformed tuple")
+                count(len(items))
+                value = _TupleBuilder(len(items))
+                for i in range(len(items) - 1, -1, -1):
+                    stack.append((items[i], depth + 1, value.items, i))
+            else:
+                count(len(node))
+                value = {}
+                for k, v in node.items():
+                    k = k if k.isascii() else k.encode("utf-8", "replace").decode("utf-8")
+                    value[k] = None
+                    stack.append((v, depth + 1, value, k))
+        else:
+            raise ProtocolError("malformed value")
+        if key is None:
+            out.append(value)
+        else:
+            parent[key] = value
+    return _freeze_tuples(out[0])
+
+
+class _TupleBuilder:
+    """A tuple under construction (tuples are immutable, so children fill a list first)."""
+
+    __slots__ = ("items",)
+
+    def __init__(self, n: int):
+        self.items: list = [None] * n
+
+
+def _freeze_tuples(value: Any) -> Any:
+    """Turn the _TupleBuilder placeholders into tuples, bottom-up, iteratively."""
+    if not isinstance(value, (list, dict, _TupleBuilder)):
+        return value
+    # post-order over containers only: each is visited once, children before parents
+    order: list = []
+    stack = [value]
+    while stack:
+        node = stack.pop()
+        order.append(node)
+        children = node.items if isinstance(node, _TupleBuilder) else (
+            node.values() if isinstance(node, dict) else node)
+        stack.extend(c for c in children if isinstance(c, (list, dict, _TupleBuilder)))
+    frozen: dict[int, tuple] = {}
+    for node in reversed(order):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if isinstance(v, _TupleBuilder):
+                    node[k] = frozen[id(v)]
+        else:
+            items = node.items if isinstance(node, _TupleBuilder) else node
+            for i, v in enumerate(items):
+                if isinstance(v, _TupleBuilder):
+                    items[i] = frozen[id(v)]
+            if isinstance(node, _TupleBuilder):
+                frozen[id(node)] = tuple(node.items)
+    return frozen[id(value)] if isinstance(value, _TupleBuilder) else value
 
 
 def _array_from_tree(tree: dict) -> np.ndarray:
@@ -178,8 +296,9 @@ def encode_value(value: Any, cap: int | None = None) -> bytes:
     return dumps(to_tree(value), cap)
 
 
-def decode_value(data: bytes) -> Any:
-    return from_tree(loads(data))
+def decode_value(data: bytes, max_values: int | None = None,
+                 max_containers: int | None = None) -> Any:
+    return from_tree(loads(data), max_values, max_containers)
 
 
 # ---------------------------------------------------------------- frames over fds
@@ -213,22 +332,36 @@ class Closed(Exception):
     """The peer closed the pipe."""
 
 
+#: a read that returns less than this while more is awaited is "short": the next read waits
+#: a little first (doubling up to BACKOFF_MAX), so a peer trickling a frame a byte at a time
+#: costs a bounded number of wake-ups instead of one system call per byte
+SHORT_READ = 4096
+BACKOFF_START, BACKOFF_MAX = 0.0005, 0.02
+
+
 def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
     chunks = []
+    backoff = 0.0
     while n:
         if deadline is not None:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise Timeout()
+            if backoff:
+                time.sleep(min(backoff, remaining))
             poller = select.poll()  # not select.select: server fds can exceed FD_SETSIZE
             poller.register(fd, select.POLLIN)
-            if not poller.poll(max(1, int(remaining * 1000))):
+            if not poller.poll(max(1, int((deadline - time.monotonic()) * 1000))):
                 raise Timeout()
         chunk = os.read(fd, min(n, 1 << 20))
         if not chunk:
             raise Closed()
         chunks.append(chunk)
         n -= len(chunk)
+        if n and len(chunk) < SHORT_READ:
+            backoff = min(BACKOFF_MAX, max(BACKOFF_START, 2 * backoff))
+        else:
+            backoff = 0.0
     return b"".join(chunks)
 
 

@@ -15,9 +15,10 @@ import threading
 import time
 from typing import Any, NamedTuple
 
-from . import protocol
+from . import protocol, selftest
 from .control import Forked, SandboxUnavailable, ZygoteClient, kill_and_close
 from .limits import Limits
+from .procview import proc_status
 
 log = logging.getLogger("server.grader")
 
@@ -25,7 +26,7 @@ KINDS = ("syntax", "exception", "missing_function", "timeout", "memory", "output
          "crashed", "bad_output")
 
 # What a child reports about itself (the self-test adds facts about the zygote).
-CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "fsroot", "uid", "userns", "caps", "rlimits",
+CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "utsns", "fsroot", "uid", "userns", "caps", "rlimits",
                 "pdeathsig", "dumpable", "no_new_privs", "landlock", "seccomp")
 
 # Without these the grader refuses to run student code (unless dev_mode). The namespaces and
@@ -50,19 +51,14 @@ class Elapsed(NamedTuple):
     wall: float
 
 
-def _proc_status(pid: int) -> dict[str, str]:
-    out = {}
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            key, _, value = line.partition(":")
-            out[key] = value.strip()
-    return out
-
-
 class Session:
-    """One child serving one submission. Use through ``with grader.session(code) as child``."""
+    """One child serving one submission. Use through ``with grader.session(code) as child``.
 
-    def __init__(self, grader: "Grader", code: str):
+    ``vet=False`` (the start-up self-test only, through ``Grader.unvetted_session``) skips the
+    per-child /proc check and the warm pool, since the self-test is what establishes which
+    layers the check expects."""
+
+    def __init__(self, grader: "Grader", code: str, *, vet: bool = True):
         self._grader = grader
         self._limits = grader.limits
         self._dead: StudentCodeError | None = None
@@ -73,12 +69,14 @@ class Session:
         self.functions: list[str] = []
         self.layers: dict[str, bool] = {}
         self.layer_errors: dict[str, str] = {}
-        self._vet = True
+        self._vet = vet
+        self.decode_seconds = 0.0
+        """parent CPU time spent decoding this submission's replies (charged to it)"""
         if not isinstance(code, str):
             raise TypeError("code must be a str")
-        size = len(code.encode("utf-8", "surrogatepass"))
-        if size > self._limits.code_bytes:
-            raise StudentCodeError("syntax", f"Your code is {size} bytes; the limit is {self._limits.code_bytes}.")
+        problem = self._limits.code_problem(code)
+        if problem:
+            raise StudentCodeError("syntax", problem[0].upper() + problem[1:])
         self._code = code
 
     # ---------------------------------------------------------------- lifecycle
@@ -101,7 +99,7 @@ class Session:
             self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
             self.layer_errors = dict(hello.get("errors", {}))
             self._send({"op": "load", "code": self._code})
-            reply = self._reply("loading your code")
+            reply = self._reply("loading your code", self._limits.reply_min_bytes)
             self.functions = [f for f in reply.get("functions", []) if isinstance(f, str)][:1000]
         except BaseException:
             self.close()
@@ -155,25 +153,49 @@ class Session:
             raise RuntimeError("use the session as a context manager: with grader.session(code) as child")
         if name not in self.functions:
             raise StudentCodeError("missing_function", f"Your code does not define a function named {name!r}.")
-        self._send({"op": "call", "name": name, "args": protocol.to_tree(list(args)),
-                    "kwargs": protocol.to_tree(kwargs)})
-        reply = self._reply(f"{name}()")
+        request = protocol.dumps({"op": "call", "name": name, "args": protocol.to_tree(list(args)),
+                                  "kwargs": protocol.to_tree(kwargs)})
+        # the reply may be as large as this call warrants, and the child is told so
+        value_cap = self._limits.reply_bytes(len(request))
+        request = request[:-1] + b',"reply_bytes":' + str(value_cap).encode() + b"}"
+        self._send_bytes(request)
+        reply = self._reply(f"{name}()", value_cap)
+        started = time.thread_time()
         try:
-            return protocol.from_tree(reply.get("value"))
+            return protocol.from_tree(reply.get("value"), self._limits.reply_values,
+                                      self._limits.reply_containers)
+        except protocol.TooComplex as e:
+            self._die(StudentCodeError(
+                "output_too_large", f"The value returned by {name}() is too complex to grade: {e} "
+                                    f"(the limit for one call is {self._limits.reply_values} values "
+                                    f"and {self._limits.reply_containers} containers)."))
         except protocol.ProtocolError as e:
             raise StudentCodeError("bad_output", f"The value returned by {name}() cannot be graded: {e}") from None
+        finally:
+            self._charge_decoding(started)
+
+    def _charge_decoding(self, started: float) -> None:
+        """Decoding runs in the trusted parent: its CPU time is the submission's to pay."""
+        self.decode_seconds += time.thread_time() - started
+        if self.decode_seconds > self._limits.decode_seconds and self._dead is None:
+            self._die(StudentCodeError(
+                "output_too_large", f"Reading the values your code returned took the grader more "
+                                    f"than {self._limits.decode_seconds:g} s; return plain arrays."))
 
     def _send(self, msg: dict) -> None:
+        self._send_bytes(protocol.dumps(msg))
+
+    def _send_bytes(self, data: bytes) -> None:
         try:
-            protocol.write_frame(self._forked.req_w, protocol.dumps(msg), self._deadline)
+            protocol.write_frame(self._forked.req_w, data, self._deadline)
         except protocol.Timeout:
             self._die(StudentCodeError(
                 "timeout", f"Your code ran for more than {self._limits.wall_seconds:g} s (wall clock)."))
         except OSError:  # BrokenPipeError: the child is gone
             self._die_unavailable_or(self._classify_exit)
 
-    def _reply(self, what: str) -> dict:
-        reply = self._read()
+    def _reply(self, what: str, value_cap: int) -> dict:
+        reply = self._read(value_cap)
         if not isinstance(reply, dict):
             self._die(StudentCodeError("bad_output", "The grader received a malformed reply."))
         cpu = reply.get("cpu")
@@ -190,28 +212,32 @@ class Session:
             kind = "bad_output"
         if not isinstance(message, str):
             message = f"Your code failed while {what}."
-        error = StudentCodeError(kind, protocol.clean_text(message[: self._limits.message_chars]))
+        error = StudentCodeError(kind, protocol.safe_text(message[: self._limits.message_chars]))
         if kind in ("syntax", "output_too_large", "memory") or what == "loading your code":
             self._die(error)
         raise error
 
-    def _read(self) -> Any:
+    def _read(self, value_cap: int) -> Any:
         try:
-            data = protocol.read_frame(self._forked.resp_r, self._limits.frame_bytes, self._deadline)
+            data = protocol.read_frame(self._forked.resp_r, value_cap + self._limits.frame_overhead,
+                                       self._deadline)
         except protocol.Timeout:
             self._killed_for_wall = True
             self._die(StudentCodeError(
                 "timeout", f"Your code ran for more than {self._limits.wall_seconds:g} s (wall clock)."))
         except protocol.FrameTooLarge as e:
             self._die(StudentCodeError(
-                "output_too_large", f"Your code produced {e.size} bytes of output; the limit is "
-                                    f"{self._limits.output_bytes}."))
+                "output_too_large", f"Your code produced {e.size} bytes of output; the limit for "
+                                    f"this call is {value_cap}."))
         except (protocol.Closed, OSError):
             self._die_unavailable_or(self._classify_exit)
+        started = time.thread_time()
         try:
             return protocol.loads(data)
         except protocol.ProtocolError as e:
             self._die(StudentCodeError("bad_output", f"The grader received a malformed reply ({e})."))
+        finally:
+            self._charge_decoding(started)
 
     def _die_unavailable_or(self, classify) -> None:
         try:
@@ -311,8 +337,6 @@ class Grader:
 
     def start(self) -> None:
         """Start the zygote and run the self-test. Never raises; see status()."""
-        from . import selftest
-
         with self._lock:
             self._stop_locked()
             try:
@@ -379,11 +403,23 @@ class Grader:
 
     # ---------------------------------------------------------------- sessions
 
+    @property
+    def zygote_info(self) -> dict:
+        """What the zygote reported at start-up (pid, threads, Landlock ABI, ...)."""
+        return dict(self._zygote.info) if self._zygote is not None else {}
+
     def session(self, code: str) -> Session:
         self._restart_if_zygote_died()
         if not self.available:
             raise SandboxUnavailable(self.status()["reason"] or "the grader is not available")
         return Session(self, code)
+
+    def unvetted_session(self, code: str) -> Session:
+        """A session whose child is not checked against the expected layers: only for the
+        start-up self-test, which is what establishes those layers. Never for student code."""
+        if self._zygote is None:
+            raise SandboxUnavailable("the grader is not started")
+        return Session(self, code, vet=False)
 
     def _restart_if_zygote_died(self) -> None:
         """A dead zygote (killed by an operator, OOM, ...) is replaced, at most once a second."""
@@ -463,7 +499,7 @@ class Grader:
         expected = self._layers or {name: True for name in REQUIRED_LAYERS}
         lost = [name for name, ok in expected.items() if ok and name in CHILD_LAYERS and not layers.get(name)]
         try:
-            st = _proc_status(pid)
+            st = proc_status(pid)
             if expected.get("seccomp") and st.get("Seccomp") != "2":
                 lost.append("seccomp(/proc)")
             if expected.get("no_new_privs") and st.get("NoNewPrivs") != "1":

@@ -40,7 +40,9 @@ def _arg_hi(i: int) -> int:
 
 
 # Pure allow, no argument checks: memory, time, signals on oneself, reading metadata
-# (Landlock and the empty root decide what exists), identity queries, futexes.
+# (Landlock and the empty root decide what exists), identity queries. Not here: sysinfo
+# (the host's load, memory and uptime), capget (another process's capabilities), the futex
+# calls (private operations only, below) and the calls that name a process (self only, below).
 ALLOW = {
     "read": 0, "close": 3, "stat": 4, "fstat": 5, "lstat": 6, "poll": 7, "lseek": 8,
     "mmap": 9, "mprotect": 10, "munmap": 11, "brk": 12, "rt_sigaction": 13,
@@ -49,20 +51,29 @@ ALLOW = {
     "pause": 34, "nanosleep": 35, "getitimer": 36, "alarm": 37, "setitimer": 38,
     "getpid": 39, "exit": 60, "uname": 63, "getdents": 78, "getcwd": 79,
     "chdir": 80, "fchdir": 81, "readlink": 89, "gettimeofday": 96, "getrlimit": 97,
-    "getrusage": 98, "sysinfo": 99, "times": 100, "getuid": 102, "getgid": 104,
+    "getrusage": 98, "times": 100, "getuid": 102, "getgid": 104,
     "geteuid": 107, "getegid": 108, "getppid": 110, "getpgrp": 111, "getgroups": 115,
-    "getresuid": 118, "getresgid": 120, "getpgid": 121, "getsid": 124, "capget": 125,
+    "getresuid": 118, "getresgid": 120,
     "rt_sigpending": 127, "rt_sigtimedwait": 128, "rt_sigsuspend": 130, "sigaltstack": 131,
-    "getpriority": 140, "sched_getparam": 143, "sched_getscheduler": 145,
     "sched_get_priority_max": 146, "sched_get_priority_min": 147, "gettid": 186,
-    "time": 201, "futex": 202, "sched_getaffinity": 204, "getdents64": 217,
+    "time": 201, "getdents64": 217,
     "set_tid_address": 218, "restart_syscall": 219, "clock_gettime": 228,
     "clock_getres": 229, "clock_nanosleep": 230, "exit_group": 231, "newfstatat": 262,
     "readlinkat": 267, "faccessat": 269, "pselect6": 270, "ppoll": 271,
     "set_robust_list": 273, "dup3": 292, "preadv": 295, "getcpu": 309, "getrandom": 318,
     "preadv2": 327, "statx": 332, "rseq": 334, "close_range": 436, "faccessat2": 439,
-    "futex_waitv": 449, "futex_wake": 454, "futex_wait": 455, "futex_requeue": 456,
 }
+
+# Calls whose first argument names a process: allowed on oneself only (0 or one's own pid),
+# so a child cannot probe the host's processes (their groups, sessions, priorities, CPUs).
+SELF_ONLY = {"getpgid": 121, "getsid": 124, "sched_getparam": 143, "sched_getscheduler": 145,
+             "sched_getaffinity": 204}
+GETPRIORITY = 140  # getpriority(which, who): who (args[1]) must be 0 or oneself
+# futex(uaddr, op, ...) only with FUTEX_PRIVATE_FLAG in op: a shared futex on a file-backed
+# page (libc's, say) would let two children signal each other. The futex2 calls (futex_wake,
+# futex_wait, futex_requeue, futex_waitv) are not needed and stay refused.
+FUTEX = 202
+FUTEX_PRIVATE_FLAG = 128
 
 # Answered with ENOSYS so that libc falls back to the older call (which we then judge).
 ENOSYS_CALLS = {"clone3": 435, "openat2": 437}
@@ -111,6 +122,20 @@ def _one_of(i: int, values: tuple) -> list:
     return body + [_eperm(), _ret(RET_ALLOW)]
 
 
+def _pid_is_self(i: int, self_pid: int) -> list:
+    """Allow iff args[i] is 0 or self_pid (a pid_t: the high word must be 0), else EPERM."""
+    return [
+        _ins(LD_W_ABS, _arg_hi(i)), _ins(JEQ_K, 0, 0, 4),
+        _ins(LD_W_ABS, _arg_lo(i)), _ins(JEQ_K, 0, 1, 0), _ins(JEQ_K, self_pid, 0, 1),
+        _ret(RET_ALLOW), _eperm(),
+    ]
+
+
+def _flag_set(i: int, flag: int) -> list:
+    """Allow iff the low word of args[i] has ``flag`` set, else EPERM."""
+    return [_ins(LD_W_ABS, _arg_lo(i)), _ins(JSET_K, flag, 0, 1), _ret(RET_ALLOW), _eperm()]
+
+
 def _prlimit_read_only() -> list:
     """prlimit64(0, resource, NULL, old): reading one's own limits only."""
     return [
@@ -141,7 +166,10 @@ def build_filter(result_fd: int, self_pid: int) -> list:
         (NR["kill"], _arg_equals(0, self_pid)),
         (NR["tgkill"], _arg_equals(0, self_pid)),
         (NR["prlimit64"], _prlimit_read_only()),
+        (FUTEX, _flag_set(1, FUTEX_PRIVATE_FLAG)),
+        (GETPRIORITY, _pid_is_self(1, self_pid)),
     ]
+    rules += [(nr, _pid_is_self(0, self_pid)) for nr in SELF_ONLY.values()]
     prog = [
         _ins(LD_W_ABS, OFF_ARCH),
         _ins(JEQ_K, AUDIT_ARCH_X86_64, 1, 0),

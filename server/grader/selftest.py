@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from . import sandbox
+from .procview import outside_view
 
 HONEST = "def add(a, b):\n    return a + b\n"
 
@@ -59,64 +59,25 @@ def _refused(result, errnos=None) -> bool:
     return errnos is None or (len(result) > 2 and result[2] in errnos)
 
 
-def _outside_view(pid: int) -> dict:
-    """What /proc says about the child, as seen by the trusted parent."""
-    view: dict = {}
-    try:
-        st = sandbox._proc_status(pid)
-        view["uid"] = st.get("Uid", "0").split()[0] != "0"
-        view["seccomp"] = st.get("Seccomp") == "2"
-        view["no_new_privs"] = st.get("NoNewPrivs") == "1"
-        view["caps"] = st.get("CapEff") == "0000000000000000"
-    except OSError:
-        pass
-    for ns, name in (("net", "netns"), ("user", "userns"), ("mnt", "mntns"), ("ipc", "ipcns")):
-        try:
-            view[name] = os.readlink(f"/proc/{pid}/ns/{ns}") != os.readlink(f"/proc/self/ns/{ns}")
-        except OSError:
-            pass
-    try:
-        view["fds"] = sorted(int(x) for x in os.listdir(f"/proc/{pid}/fd")) == [0, 1, 2, 3, 4]
-    except OSError:
-        pass
-    try:
-        with open(f"/proc/{pid}/limits") as f:
-            text = f.read()
-        rows = {line[:26].strip(): line[26:].split() for line in text.splitlines()[1:]}
-        view["rlimits"] = (rows["Max cpu time"][:2] == rows["Max cpu time"][1:2] * 2
-                           and rows["Max processes"][:2] == ["0", "0"]
-                           and rows["Max file size"][:2] == ["0", "0"]
-                           and rows["Max address space"][0] != "unlimited")
-    except (OSError, KeyError, IndexError):
-        pass
-    try:
-        view["setsid"] = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[3] == str(pid)
-    except (OSError, IndexError):
-        pass
-    return view
-
-
-def run(grader: "sandbox.Grader") -> dict:
+def run(grader) -> dict:
+    """Probe ``grader`` (a :class:`~server.grader.sandbox.Grader` whose zygote just started)
+    through its public interface: ``zygote_info`` and ``unvetted_session(code)``."""
     t0 = time.monotonic()
     report: dict = {"failures": [], "errors": {}}
-    zygote_info = grader._zygote.info
+    zygote_info = grader.zygote_info
     report["zygote"] = zygote_info
 
     # 1. an honest submission, and the outside view of its child
-    s = sandbox.Session(grader, HONEST)
-    s._vet = False
-    with s:
+    with grader.unvetted_session(HONEST) as s:
         claimed = dict(s.layers)
         report["errors"] = dict(s.layer_errors)
-        outside = _outside_view(s.pid)
+        outside = outside_view(s.pid)
         value = s.call("add", np.arange(3), 1)
     if not (isinstance(value, np.ndarray) and value.tolist() == [1, 2, 3]):
         report["failures"].append("honest")
 
     # 2. hostile probes
-    s = sandbox.Session(grader, PROBES)
-    s._vet = False
-    with s:
+    with grader.unvetted_session(PROBES) as s:
         p = s.call("probes")
     report["probes"] = p
 

@@ -11,7 +11,9 @@ import os
 import sys
 from typing import TextIO
 
-from server.labs.driver import MAX_CODE_BYTES, grade
+from server.grader.limits import Limits
+from server.grader.protocol import safe_text
+from server.labs.driver import grade, limits_of
 from server.labs.models import LabResult
 from server.labs.registry import registry
 
@@ -39,14 +41,16 @@ def gradescope(result: LabResult) -> dict:
 
 
 def as_text(result: LabResult) -> str:
-    lines = [f"{result.lab_id}: {result.status}, {result.score:g} / {result.max_score:g} "
-             f"({result.execution_time:.2f} s)"]
+    """For a terminal: every text field escaped, so no result can move the cursor, clear the
+    screen or reorder what is shown (a forged "10 / 10")."""
+    lines = [f"{safe_text(result.lab_id)}: {result.status}, {result.score:g} / "
+             f"{result.max_score:g} ({result.execution_time:.2f} s)"]
     if result.message:
-        lines.append(result.message)
+        lines.append(safe_text(result.message))
     for t in result.tests:
         mark = "PASS" if t.score >= t.max_score else ("PART" if t.score > 0 else "FAIL")
-        lines.append(f"  [{mark}] {t.name} ({t.score:g}/{t.max_score:g})")
-        lines.append(f"         {t.output}")
+        lines.append(f"  [{mark}] {safe_text(t.name)} ({t.score:g}/{t.max_score:g})")
+        lines.append(f"         {safe_text(t.output)}")
     return "\n".join(lines)
 
 
@@ -70,27 +74,29 @@ def grade_file(lab_id: str, path: str, fmt: str = "text", *, out: TextIO | None 
         known = ", ".join(l.id for l in registry().all())
         print(f"unknown lab {lab_id!r}; the labs are {known}", file=err)
         return EXIT_USAGE
+    limits = limits_of(runner) if runner is not None else Limits()
     try:
         with open(path, "rb") as f:
-            raw = f.read(MAX_CODE_BYTES + 1)
+            raw = f.read(limits.code_bytes + 1)
     except OSError as e:
         print(f"cannot read {path}: {e.strerror}", file=err)
         return EXIT_USAGE
-    if len(raw) > MAX_CODE_BYTES:
-        print(f"{path} is larger than {MAX_CODE_BYTES // 1024} KiB, the limit for a submission",
-              file=err)
-        return EXIT_USAGE
     try:
-        code = raw.decode("utf-8")
+        # a file cut at the size limit may end inside a character: the size is the problem
+        code = raw.decode("utf-8", "replace" if len(raw) > limits.code_bytes else "strict")
     except UnicodeDecodeError:
         print(f"{path} is not UTF-8 text", file=err)
         return EXIT_USAGE
+    problem = limits.code_problem(code)
+    if problem:
+        print(f"{path}: {problem}", file=err)
+        return EXIT_USAGE
 
-    from server.grader import Grader, Limits, SandboxUnavailable
+    from server.grader import Grader, SandboxUnavailable
 
     own = runner is None
     if own:
-        runner = Grader(limits=Limits(), dev_mode=_dev_mode())
+        runner = Grader(limits=limits, dev_mode=_dev_mode())
         runner.start()
     try:
         if own and not runner.status()["available"]:

@@ -7,6 +7,7 @@ tests substitute an in-process fake with the same shape.
 from __future__ import annotations
 
 import logging
+import secrets
 import time
 import uuid
 from contextlib import AbstractContextManager
@@ -14,13 +15,13 @@ from datetime import datetime, timezone
 from typing import Any, Protocol
 
 from server.grader import Limits, StudentCodeError
+from server.grader.protocol import safe_text
 from server.labs.harness import Context, Verdict, Wrong
 from server.labs.models import LabResult, TestResult
 from server.labs.registry import Lab
 
 log = logging.getLogger(__name__)
 
-MAX_CODE_BYTES = 64 * 1024
 #: after one of these the child is gone; later calls are not attempted
 FATAL_KINDS = frozenset({"syntax", "timeout", "memory", "crashed", "output_too_large"})
 
@@ -33,12 +34,19 @@ class Runner(Protocol):
     def session(self, code: str) -> AbstractContextManager[Child]: ...
 
 
+def limits_of(runner: object) -> Limits:
+    """The running grader's limits (a runner without its own, like the tests' fake, gets the
+    defaults): the one source for every limit the feedback quotes or a check applies."""
+    limits = getattr(runner, "limits", None)
+    return limits if isinstance(limits, Limits) else Limits()
+
+
 def explain(err: StudentCodeError, function: str | None, limits: Limits = Limits()) -> str:
     """A StudentCodeError as a sentence the student can act on (limits quoted from ``Limits``)."""
     fn = f"`{function}`" if function else "Your code"
-    detail = (err.message or "").strip()
-    if len(detail) > 600:
-        detail = detail[:600] + " …"
+    detail = safe_text((err.message or "").strip())
+    if len(detail) > 400:
+        detail = detail[:400] + " …"
     kind = err.kind
     if kind == "syntax":
         return f"Python could not read your code: {detail}. Nothing ran; fix it and resubmit."
@@ -93,6 +101,10 @@ def _now() -> datetime:
 
 def _result(lab: Lab, submission_id: str, student_id: str, status: str, tests: list[TestResult],
             started: float, outcome: dict | None = None, message: str | None = None) -> LabResult:
+    # whatever a test quoted from the student's code is shown escaped: no terminal controls,
+    # no bidi overrides, no zero-width characters
+    tests = [t.model_copy(update={"output": safe_text(t.output)}) for t in tests]
+    message = safe_text(message) if message is not None else None
     return LabResult(
         id=submission_id, lab_id=lab.id, student_id=student_id, status=status,
         score=round(sum(t.score for t in tests), 4), max_score=lab.max_score, tests=tests,
@@ -114,41 +126,40 @@ def new_id() -> str:
     return uuid.uuid4().hex
 
 
-def check_code(code: str) -> str | None:
-    """Why this code cannot be graded at all, or None."""
-    if len(code.encode("utf-8", "surrogatepass")) > MAX_CODE_BYTES:
-        return f"the code is larger than {MAX_CODE_BYTES // 1024} KiB."
-    if "\x00" in code:
-        return "the code contains a NUL character."
-    return None
+def check_code(code: str, runner: object = None) -> str | None:
+    """Why this code cannot be graded at all, or None (the running grader's Limits decide)."""
+    return limits_of(runner).code_problem(code)
 
 
 def grade(lab: Lab, code: str, runner: Runner, *, submission_id: str | None = None,
-          student_id: str = "local") -> LabResult:
+          student_id: str = "local", seed: int | None = None) -> LabResult:
     """Run every hidden test of ``lab`` against ``code`` in one sandboxed child.
 
-    Raises whatever ``runner.session`` raises when no sandbox can be had
-    (``SandboxUnavailable``): that is the caller's 503, not the student's fault.
+    The hidden inputs are drawn from ``seed``: by default a fresh secret one per submission,
+    so nothing learned from one result's feedback predicts the next one's inputs (tests pass
+    a seed to be reproducible). Raises whatever ``runner.session`` raises when no sandbox can
+    be had (``SandboxUnavailable``): that is the caller's 503, not the student's fault.
     """
     submission_id = submission_id or new_id()
-    problem = check_code(code)
+    limits = limits_of(runner)
+    problem = limits.code_problem(code)
     if problem:
         return rejected(lab, problem, submission_id=submission_id, student_id=student_id)
     started = time.perf_counter()
-    ctx = Context(ref=lab.reference)
+    ctx = Context(ref=lab.reference, seed=secrets.randbits(63) if seed is None else int(seed))
     tests: list[TestResult] = []
     load_error: StudentCodeError | None = None
     try:
         with runner.session(code) as child:
             call = _TrackedChild(child)
             for test in lab.tests:
-                tests.append(_run_one(test, call, ctx))
+                tests.append(_run_one(test, call, ctx, limits))
                 if call.fatal is not None and call.fatal.kind == "syntax":
                     load_error = call.fatal
     except StudentCodeError as e:          # the code failed before any test could run
         load_error = e
     if load_error is not None and not any(t.score for t in tests):
-        message = explain(load_error, None)
+        message = explain(load_error, None, limits)
         tests = [TestResult(name=t.name, score=0, max_score=t.max_score, output=message,
                             visibility=t.visibility) for t in lab.tests]
         return _result(lab, submission_id, student_id, "error", tests, started,
@@ -156,21 +167,25 @@ def grade(lab: Lab, code: str, runner: Runner, *, submission_id: str | None = No
     return _result(lab, submission_id, student_id, "graded", tests, started, ctx.outcome)
 
 
-def _run_one(test, call: _TrackedChild, ctx: Context) -> TestResult:
+def _run_one(test, call: _TrackedChild, ctx: Context, limits: Limits) -> TestResult:
     def done(score: float, output: str) -> TestResult:
         score = max(0.0, min(float(score), test.max_score))
         return TestResult(name=test.name, score=round(score, 4), max_score=test.max_score,
                           output=output, visibility=test.visibility)
 
     if call.fatal is not None:
-        return done(0, "Not run: " + explain(call.fatal, call.last_function))
+        return done(0, "Not run: " + explain(call.fatal, call.last_function, limits))
     try:
         verdict: Verdict = test.fn(call, ctx)
         return done(verdict.score, verdict.output)
     except Wrong as w:
         return done(w.score, w.message)
     except StudentCodeError as e:
-        return done(0, explain(e, call.last_function))
+        return done(0, explain(e, call.last_function, limits))
+    except OverflowError:  # a number too large for a float reached the test's arithmetic
+        fn = f"`{call.last_function}`" if call.last_function else "Your code"
+        return done(0, f"{fn} returned a number too large to compute with (beyond the range of "
+                       f"a float); return ordinary floats.")
     except Exception:  # a bug in trusted test code: never the student's fault
         log.exception("hidden test %r of lab %s failed internally", test.name, "?")
         return done(0, "The grader hit an internal problem in this test (not caused by your "

@@ -12,6 +12,7 @@ is caught by the driver and explained there.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any, Callable, Protocol
@@ -50,6 +51,21 @@ class Context:
     """data for the result panel's plot, set by whichever test produces it"""
     cache: dict[str, Any] = field(default_factory=dict)
     """results one test computes and a later one reuses (e.g. a whole DAgger run)"""
+    seed: int = 0
+    """this submission's server-side secret seed; hidden inputs come from :meth:`rng`"""
+
+    def rng(self, name: str) -> np.random.Generator:
+        """A generator for the inputs called ``name``, drawn afresh for every submission (from
+        its seed) and independent of which other tests ran: the same name gives the same
+        numbers within one submission, never predictably across submissions."""
+        return np.random.default_rng([self.seed, zlib.crc32(name.encode())])
+
+    def inputs(self, name: str, make: Callable[[np.random.Generator], Any]) -> Any:
+        """``make(self.rng(name))``, computed once per submission and shared by the tests."""
+        key = ("inputs", name)
+        if key not in self.cache:
+            self.cache[key] = make(self.rng(name))
+        return self.cache[key]
 
 
 TestFn = Callable[[Call, Context], Verdict]

@@ -58,3 +58,9 @@ class LabDetail(LabSummary):
     """Markdown"""
     starter_code: str
     functions: list[str]
+
+
+class SubmissionDetail(LabResult):
+    """One stored result with the code it graded (for its owner or the instructor)."""
+
+    code: str

@@ -1,18 +1,27 @@
-"""Admission and execution of lab submissions for the HTTP API.
+"""Admission and fair execution of lab submissions for the HTTP API.
 
-One submission in flight per student, a per-student rate limit over a sliding minute, and a
-bounded queue in front of a small thread pool — so grading (which blocks on the sandboxed
-child and does numpy work in the parent) never runs on the event loop and a burst of
-submissions is answered with 429 instead of piling up.
+Grading blocks on a sandboxed child (up to its wall-clock limit) and does numpy work in the
+parent, so it runs on a few grading threads, never on the event loop. What keeps one client
+from starving the others:
+
+* one submission in flight per student, and at most ``per_address`` per source address (so
+  many free accounts from one machine hold no more threads than two students);
+* budgets over a sliding minute, per student and per address: a number of submissions, and
+  the *wall-clock seconds* their grading took (a submission that sleeps to the wall clock
+  costs its full five seconds, however little CPU it burns);
+* a fair queue: waiting submissions are taken round-robin across source addresses, and the
+  queue is never longer than what the threads clear in ``max_wait_seconds`` (the worst wait
+  is seconds; past that the answer is 429 with Retry-After, at once).
 """
 from __future__ import annotations
 
 import math
 import threading
 import time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from collections import OrderedDict, deque
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
 from server.labs.driver import Runner, grade
 from server.labs.models import LabResult
@@ -20,71 +29,195 @@ from server.labs.registry import Lab
 
 #: grading threads; each mostly waits on its child, and the machine has two cores
 WORKERS = 4
-#: submissions allowed to wait for a free thread before new ones get 429
-MAX_WAITING = 32
 WINDOW_SECONDS = 60.0
+#: the longest a submission may wait for a grading thread
+MAX_WAIT_SECONDS = 10.0
+#: how long one submission may hold a thread: the sandbox's wall clock plus the parent's work
+JOB_SECONDS = 6.0
+#: submissions in flight (running or waiting) per source address
+PER_ADDRESS = 2
+#: wall-clock seconds of grading per sliding minute
+STUDENT_SECONDS_PER_MINUTE = 20.0
+ADDRESS_SECONDS_PER_MINUTE = 40.0
 
 
 class Refused(Exception):
     """A submission not admitted: the router answers 429 with Retry-After."""
 
-    def __init__(self, detail: str, retry_after: int):
+    def __init__(self, detail: str, retry_after: float):
         super().__init__(detail)
         self.detail = detail
-        self.retry_after = max(1, int(retry_after))
+        self.retry_after = max(1, math.ceil(retry_after))
 
 
 @dataclass
 class Admission:
+    """A reserved place: release it once the submission's answer is out."""
     service: "LabService"
     student_id: str
+    address: str
+    released: bool = False
 
     def release(self) -> None:
-        self.service._release(self.student_id)
+        if not self.released:
+            self.released = True
+            self.service._release(self)
+
+
+@dataclass
+class _Window:
+    """Events (time, amount) over the last WINDOW_SECONDS."""
+    events: deque = field(default_factory=deque)
+
+    def total(self, now: float) -> float:
+        while self.events and self.events[0][0] <= now - WINDOW_SECONDS:
+            self.events.popleft()
+        return sum(amount for _, amount in self.events)
+
+    def count(self, now: float) -> int:
+        self.total(now)
+        return len(self.events)
+
+    def retry_after(self, now: float) -> float:
+        return self.events[0][0] + WINDOW_SECONDS - now if self.events else 1.0
 
 
 class LabService:
-    def __init__(self, rate_limit_per_minute: int = 30, workers: int = WORKERS,
-                 max_waiting: int = MAX_WAITING):
+    def __init__(self, rate_limit_per_minute: int = 30, workers: int = WORKERS, *,
+                 max_wait_seconds: float = MAX_WAIT_SECONDS, job_seconds: float = JOB_SECONDS,
+                 max_waiting: int | None = None, per_address: int = PER_ADDRESS,
+                 student_seconds: float = STUDENT_SECONDS_PER_MINUTE,
+                 address_seconds: float = ADDRESS_SECONDS_PER_MINUTE):
         self.rate_limit = rate_limit_per_minute
-        self.workers = workers
-        self.max_waiting = max_waiting
-        self.executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="grade")
+        self.workers = max(1, int(workers))
+        self.per_address = per_address
+        self.student_seconds = student_seconds
+        self.address_seconds = address_seconds
+        #: waiting places: as many as the threads clear within max_wait_seconds
+        self.max_waiting = max(1, int(self.workers * max_wait_seconds // job_seconds)
+                               if max_waiting is None else int(max_waiting))
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
         self._in_flight: set[str] = set()
-        self._recent: dict[str, deque[float]] = {}
-        self._pending = 0                       # running + waiting
+        self._per_address: dict[str, int] = {}
+        self._submits: dict[str, _Window] = {}
+        self._seconds: dict[str, _Window] = {}
+        self._queues: OrderedDict[str, deque] = OrderedDict()   # address → waiting jobs
+        self._pending = 0                       # admitted, not yet released: running + waiting
+        self._threads: list[threading.Thread] = []
+        self._stopped = False
 
-    def admit(self, student_id: str) -> Admission:
-        """Reserve a grading slot for this student, or raise :class:`Refused`."""
+    # ---- admission ---------------------------------------------------------------------
+
+    def admit(self, student_id: str, address: str = "local") -> Admission:
+        """Reserve a place for this student's submission, or raise :class:`Refused`."""
         now = time.monotonic()
         with self._lock:
             if student_id in self._in_flight:
                 raise Refused("Your previous submission is still being graded; wait for its "
                               "result, then submit again.", 1)
-            recent = self._recent.setdefault(student_id, deque())
-            while recent and recent[0] <= now - WINDOW_SECONDS:
-                recent.popleft()
-            if len(recent) >= self.rate_limit:
-                wait = math.ceil(recent[0] + WINDOW_SECONDS - now)
-                raise Refused(f"You have submitted {len(recent)} times in the last minute (the "
-                              f"limit is {self.rate_limit}); try again in {wait} s.", wait)
+            if self._per_address.get(address, 0) >= self.per_address:
+                raise Refused(f"{self.per_address} submissions from your network address are "
+                              f"already being graded; wait for their results.", 2)
+            submits = self._submits.setdefault(student_id, _Window())
+            if submits.count(now) >= self.rate_limit:
+                wait = submits.retry_after(now)
+                raise Refused(f"You have submitted {submits.count(now)} times in the last minute "
+                              f"(the limit is {self.rate_limit}); try again in "
+                              f"{math.ceil(wait)} s.", wait)
+            for key, budget, whose in ((f"s:{student_id}", self.student_seconds, "Your"),
+                                       (f"a:{address}", self.address_seconds,
+                                        "Your network address's")):
+                window = self._seconds.get(key)
+                if window is not None and window.total(now) >= budget:
+                    wait = window.retry_after(now)
+                    raise Refused(f"{whose} submissions took {window.total(now):.0f} s of grading "
+                                  f"in the last minute (the limit is {budget:g} s); try again in "
+                                  f"{math.ceil(wait)} s.", wait)
             if self._pending >= self.workers + self.max_waiting:
                 raise Refused("The grader is busy with other students' submissions; try again "
                               "in a few seconds.", 2)
-            recent.append(now)
+            submits.events.append((now, 1))
             self._in_flight.add(student_id)
+            self._per_address[address] = self._per_address.get(address, 0) + 1
             self._pending += 1
-        return Admission(self, student_id)
+        return Admission(self, student_id, address)
 
-    def _release(self, student_id: str) -> None:
+    def _release(self, admission: Admission) -> None:
         with self._lock:
-            self._in_flight.discard(student_id)
             self._pending -= 1
+            self._in_flight.discard(admission.student_id)
+            n = self._per_address.get(admission.address, 0) - 1
+            if n > 0:
+                self._per_address[admission.address] = n
+            else:
+                self._per_address.pop(admission.address, None)
+
+    # ---- fair execution ----------------------------------------------------------------
+
+    def submit(self, admission: Admission, fn: Callable[..., Any], *args: Any) -> Future:
+        """Queue ``fn(*args)`` for a grading thread; returns its Future. Waiting submissions
+        are served round-robin across source addresses; the wall-clock seconds the job takes
+        are charged to the student and to the address."""
+        future: Future = Future()
+        with self._lock:
+            self._ensure_threads()
+            self._queues.setdefault(admission.address, deque()).append((admission, fn, args, future))
+            self._wake.notify()
+        return future
+
+    def _ensure_threads(self) -> None:
+        while len(self._threads) < self.workers:
+            t = threading.Thread(target=self._work, name=f"grade-{len(self._threads)}", daemon=True)
+            self._threads.append(t)
+            t.start()
+
+    def _next(self):
+        """The next job, round-robin over addresses (lock held)."""
+        address, queue = next(iter(self._queues.items()))
+        job = queue.popleft()
+        del self._queues[address]
+        if queue:
+            self._queues[address] = queue  # to the back of the rotation
+        return job
+
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while not self._queues and not self._stopped:
+                    self._wake.wait()
+                if self._stopped:
+                    return
+                admission, fn, args, future = self._next()
+            started = time.monotonic()
+            try:
+                if future.set_running_or_notify_cancel():
+                    try:
+                        future.set_result(fn(*args))
+                    except BaseException as e:  # noqa: BLE001 - handed to the awaiting request
+                        future.set_exception(e)
+            finally:
+                took = time.monotonic() - started
+                now = time.monotonic()
+                with self._lock:
+                    for key in (f"s:{admission.student_id}", f"a:{admission.address}"):
+                        self._seconds.setdefault(key, _Window()).events.append((now, took))
+
+    def cancel(self, admission: Admission) -> None:
+        """Admitted but never submitted: give the place back."""
+        admission.release()
+
+    # ---- grading -----------------------------------------------------------------------
 
     def grade(self, lab: Lab, code: str, runner: Runner, student_id: str,
               submission_id: str) -> LabResult:
         return grade(lab, code, runner, submission_id=submission_id, student_id=student_id)
 
     def shutdown(self) -> None:
-        self.executor.shutdown(wait=False, cancel_futures=True)
+        with self._lock:
+            self._stopped = True
+            for queue in self._queues.values():
+                for _, _, _, future in queue:
+                    future.cancel()
+            self._queues.clear()
+            self._wake.notify_all()

@@ -1,8 +1,10 @@
 """Code labs (SPEC §4, §7): list and read labs, submit code, read graded results.
 
-Grading runs on the lab service's thread pool, never on the event loop; the result is stored
-(committed) before the 201 goes out. The lab's reference and hidden tests never leave the
-server: ``GET /api/labs/{id}`` shows only instructions and starter code.
+Grading runs on the lab service's grading threads (fairly queued across clients), never on
+the event loop; the result is stored (committed) before the 201 goes out. The lab's reference
+and hidden tests never leave the server: ``GET /api/labs/{id}`` shows only instructions and
+starter code. The grader, the lab service and the registry come in through ``Depends``
+(:func:`get_grader`, :func:`get_lab_service`, :func:`get_registry`), so tests can override them.
 """
 from __future__ import annotations
 
@@ -10,16 +12,16 @@ import asyncio
 import threading
 
 from fastapi import APIRouter, Depends, HTTPException, Request
-from fastapi.responses import JSONResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from ..auth import Principal, current_student, current_student_or_instructor
 from ..db import Student, Submission, get_db
 from ..grader import SandboxUnavailable
-from ..labs.driver import MAX_CODE_BYTES, new_id
-from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionIn
-from ..labs.registry import Lab, registry
+from ..grader.limits import CodeProblem
+from ..labs.driver import Runner, limits_of, new_id
+from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
+from ..labs.registry import Lab, Registry, registry
 from ..labs.service import LabService, Refused
 
 router = APIRouter(prefix="/api", tags=["labs"])
@@ -28,7 +30,12 @@ HISTORY_LIMIT = 100
 _service_lock = threading.Lock()
 
 
-def lab_service(request: Request) -> LabService:
+def get_registry() -> Registry:
+    """The labs on disk."""
+    return registry()
+
+
+def get_lab_service(request: Request) -> LabService:
     """The app's LabService (created on first use, sized from the settings)."""
     state = request.app.state
     service = getattr(state, "lab_service", None)
@@ -42,16 +49,25 @@ def lab_service(request: Request) -> LabService:
     return service
 
 
-def _lab(lab_id: str) -> Lab:
-    lab = registry().get(lab_id)
+def get_grader(request: Request) -> Runner | None:
+    """The app's sandboxed grader (None when it was not started); availability is checked
+    per submission, after the request itself has been validated."""
+    return getattr(request.app.state, "grader", None)
+
+
+#: kept for callers of the old name
+lab_service = get_lab_service
+
+
+def _lab(labs: Registry, lab_id: str) -> Lab:
+    lab = labs.get(lab_id)
     if lab is None:
-        known = ", ".join(l.id for l in registry().all())
+        known = ", ".join(l.id for l in labs.all())
         raise HTTPException(404, f"There is no lab called {lab_id!r}; the labs are {known}.")
     return lab
 
 
-def _grader_or_503(request: Request):
-    grader = getattr(request.app.state, "grader", None)
+def _available_or_503(request: Request, grader: Runner | None) -> Runner:
     if grader is None:
         reason = getattr(request.app.state, "grader_error", None) or "the grader is not running"
     else:
@@ -65,60 +81,69 @@ def _grader_or_503(request: Request):
 
 
 @router.get("/labs", response_model=list[LabSummary])
-def list_labs() -> list[dict]:
+def list_labs(labs: Registry = Depends(get_registry)) -> list[LabSummary]:
     """The three code labs, in chapter order."""
-    return [lab.summary() for lab in sorted(registry().all(), key=lambda l: l.chapter)]
+    return [LabSummary(**lab.summary()) for lab in sorted(labs.all(), key=lambda l: l.chapter)]
 
 
 @router.get("/labs/{lab_id}", response_model=LabDetail)
-def get_lab(lab_id: str) -> dict:
+def get_lab(lab_id: str, labs: Registry = Depends(get_registry)) -> LabDetail:
     """Instructions (Markdown) and starter code; never the reference or the hidden tests."""
-    return _lab(lab_id).public()
+    return LabDetail(**_lab(labs, lab_id).public())
 
 
 @router.post("/labs/{lab_id}/submissions", status_code=201, response_model=LabResult,
-             responses={403: {}, 413: {"description": "code over 64 KiB"},
-                        429: {"description": "one in flight per student, rate limit, or queue full"},
+             responses={403: {}, 413: {"description": "code over the grader's size limit"},
+                        422: {"description": "code that is not valid UTF-8 text"},
+                        429: {"description": "in flight already, a rate or grading-time limit, "
+                                             "or the queue is full"},
                         503: {"description": "the sandboxed grader is unavailable"}})
 async def submit(lab_id: str, body: SubmissionIn, request: Request,
                  student: Student = Depends(current_student),
-                 auth_db: Session = Depends(get_db)) -> JSONResponse:
+                 auth_db: Session = Depends(get_db),
+                 labs: Registry = Depends(get_registry),
+                 grader: Runner | None = Depends(get_grader),
+                 service: LabService = Depends(get_lab_service)) -> LabResult:
     """Grade ``code`` in the sandbox and return the result (stored before it is returned)."""
     # The token lookup's session (shared with current_student) would otherwise hold a pooled
     # connection for the whole grading; hand it back now. Storage opens its own session.
     student_id = student.id
     auth_db.close()
-    lab = _lab(lab_id)
-    size = len(body.code.encode("utf-8", "surrogatepass"))
-    if size > MAX_CODE_BYTES:
-        raise HTTPException(413, f"Your code is {size} bytes; a submission may be at most "
-                                 f"{MAX_CODE_BYTES // 1024} KiB. Submit just the functions the "
-                                 f"lab asks for.")
-    grader = _grader_or_503(request)
-    service = lab_service(request)
+    lab = _lab(labs, lab_id)
     try:
-        admission = service.admit(student_id)
+        limits_of(grader).check_code(body.code)
+    except CodeProblem as e:
+        raise HTTPException(413 if e.too_large else 422,
+                            e.message[0].upper() + e.message[1:]) from None
+    grader = _available_or_503(request, grader)
+    address = request.client.host if request.client else "unknown"
+    try:
+        admission = service.admit(student_id, address)
     except Refused as r:
         raise HTTPException(429, r.detail, headers={"Retry-After": str(r.retry_after)}) from None
     db = request.app.state.db
-    submission_id = new_id()
     try:
-        loop = asyncio.get_running_loop()
-        result = await loop.run_in_executor(
-            service.executor, _grade_and_store, service, db, lab, body.code, grader, student_id,
-            submission_id)
+        future = service.submit(admission, _grade_and_store, service, db, lab, body.code, grader,
+                                student_id, new_id())
+    except BaseException:
+        service.cancel(admission)
+        raise
+    try:
+        return await asyncio.wrap_future(future)
     except SandboxUnavailable as e:
         raise HTTPException(503, f"Grading is unavailable on this server ({e}). Your code was "
                                  f"not stored; try again in a minute.") from None
     finally:
         admission.release()
-    return JSONResponse(result, status_code=201)
 
 
 def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
-                     submission_id: str) -> dict:
-    """Runs on a grading thread: grade, then commit; only then may the 201 go out."""
+                     submission_id: str) -> LabResult:
+    """Runs on a grading thread: grade, then commit; only then may the 201 go out. Code
+    refused before running (status "rejected") is answered but not stored."""
     result = service.grade(lab, code, grader, student_id, submission_id)
+    if result.status == "rejected":
+        return result
     data = result.model_dump(mode="json")
     with db.session() as session:
         session.add(Submission(id=result.id, lab_id=lab.id, student_id=student_id, code=code,
@@ -126,17 +151,13 @@ def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, stude
                                max_score=result.max_score, result=data,
                                created_at=result.created_at))
         session.commit()
-    return data
+    return result
 
 
-def _stored(sub: Submission) -> dict:
-    return dict(sub.result or {})
-
-
-@router.get("/submissions/{submission_id}", response_model=LabResult,
+@router.get("/submissions/{submission_id}", response_model=SubmissionDetail,
             responses={403: {}, 404: {}})
 def get_submission(submission_id: str, who: Principal = Depends(current_student_or_instructor),
-                   db: Session = Depends(get_db)) -> JSONResponse:
+                   db: Session = Depends(get_db)) -> SubmissionDetail:
     """One graded result, with its code; for its owner or the instructor."""
     sub = db.get(Submission, submission_id)
     if sub is None:
@@ -145,15 +166,16 @@ def get_submission(submission_id: str, who: Principal = Depends(current_student_
     if not who.instructor and (who.student is None or who.student.id != sub.student_id):
         raise HTTPException(403, "This submission belongs to another student; you can only "
                                  "read your own.")
-    return JSONResponse({**_stored(sub), "code": sub.code})
+    return SubmissionDetail(**dict(sub.result or {}), code=sub.code)
 
 
 @router.get("/labs/{lab_id}/submissions", response_model=list[LabResult])
 def my_submissions(lab_id: str, student: Student = Depends(current_student),
-                   db: Session = Depends(get_db)) -> JSONResponse:
+                   db: Session = Depends(get_db),
+                   labs: Registry = Depends(get_registry)) -> list[LabResult]:
     """The caller's own results for this lab, newest first (without the code)."""
-    _lab(lab_id)
+    _lab(labs, lab_id)
     subs = db.scalars(select(Submission)
                       .where(Submission.lab_id == lab_id, Submission.student_id == student.id)
                       .order_by(Submission.created_at.desc()).limit(HISTORY_LIMIT))
-    return JSONResponse([_stored(s) for s in subs])
+    return [LabResult(**dict(s.result or {})) for s in subs]

@@ -20,12 +20,13 @@ pytestmark = pytest.mark.usefixtures("honest_neighbour")
 
 def test_cannot_write_files(grader, tmp_path):
     target = tmp_path / "x"
-    for src in (f"open({str(target)!r}, 'w').write('x')", "open('/tmp/x', 'w')", "open('x', 'a')",
+    stray = f"/tmp/grader-probe-{os.getpid()}"  # a name nothing else on the host uses
+    for src in (f"open({str(target)!r}, 'w').write('x')", f"open({stray!r}, 'w')", "open('x', 'a')",
                 f"np.save({str(tmp_path / 'x.npy')!r}, np.ones(3))", f"os.mkdir({str(tmp_path / 'd')!r})",
                 f"os.symlink('/etc/shadow', {str(tmp_path / 'link')!r})", "os.mkfifo('/fifo')"):
         refused(grader, f"import os\nimport numpy as np\ndef f():\n    {src}\n")
     assert list(tmp_path.iterdir()) == []  # not even an empty file
-    assert not os.path.exists("/tmp/x")
+    assert not os.path.exists(stray)
 
 
 def test_cannot_read_system_files(grader):

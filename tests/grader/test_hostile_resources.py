@@ -201,11 +201,20 @@ def test_deeply_nested_return_is_bad_output(grader):
     e = refused(grader, code("""
         import os, struct
         def f():
-            body = b"[" * 500000 + b"]" * 500000
+            body = b"[" * 100000 + b"]" * 100000
             os.write(4, struct.pack(">I", len(body)) + body)
             import time; time.sleep(0.5)
     """))
     assert e.kind == "bad_output"
+    # a frame larger than this call may return is refused from its header alone
+    e = refused(grader, code("""
+        import os, struct
+        def f():
+            body = b"[" * 500000 + b"]" * 500000
+            os.write(4, struct.pack(">I", len(body)) + body)
+            import time; time.sleep(0.5)
+    """))
+    assert e.kind == "output_too_large"
 
 
 def test_huge_int_and_unserialisable_values_are_bad_output(grader):

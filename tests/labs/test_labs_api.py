@@ -182,10 +182,10 @@ def test_one_submission_in_flight_per_student(client, ada, grader):
 def test_bounded_queue_refuses_with_429():
     from server.labs.service import LabService, Refused
     service = LabService(rate_limit_per_minute=100, workers=1, max_waiting=2)
-    admitted = [service.admit(f"s{i}") for i in range(3)]
+    admitted = [service.admit(f"s{i}", f"10.0.0.{i}") for i in range(3)]
     with pytest.raises(Refused) as e:
-        service.admit("s3")
+        service.admit("s3", "10.0.0.3")
     assert "busy" in e.value.detail and e.value.retry_after >= 1
     admitted[0].release()
-    service.admit("s3")
+    service.admit("s3", "10.0.0.3")
     service.shutdown()

@@ -1,0 +1,54 @@
+"""The trusted parent's view of a child from outside, through /proc (never what it says)."""
+
+from __future__ import annotations
+
+import os
+
+
+def proc_status(pid: int) -> dict[str, str]:
+    """``/proc/<pid>/status`` as a dict of its fields."""
+    out = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            out[key] = value.strip()
+    return out
+
+
+def outside_view(pid: int) -> dict:
+    """Which layers /proc shows for the child ``pid``, as seen by the trusted parent."""
+    view: dict = {}
+    try:
+        st = proc_status(pid)
+        view["uid"] = st.get("Uid", "0").split()[0] != "0"
+        view["seccomp"] = st.get("Seccomp") == "2"
+        view["no_new_privs"] = st.get("NoNewPrivs") == "1"
+        view["caps"] = st.get("CapEff") == "0000000000000000"
+    except OSError:
+        pass
+    for ns, name in (("net", "netns"), ("user", "userns"), ("mnt", "mntns"), ("ipc", "ipcns"),
+                     ("uts", "utsns")):
+        try:
+            view[name] = os.readlink(f"/proc/{pid}/ns/{ns}") != os.readlink(f"/proc/self/ns/{ns}")
+        except OSError:
+            pass
+    try:
+        view["fds"] = sorted(int(x) for x in os.listdir(f"/proc/{pid}/fd")) == [0, 1, 2, 3, 4]
+    except OSError:
+        pass
+    try:
+        with open(f"/proc/{pid}/limits") as f:
+            text = f.read()
+        rows = {line[:26].strip(): line[26:].split() for line in text.splitlines()[1:]}
+        view["rlimits"] = (rows["Max cpu time"][:2] == rows["Max cpu time"][1:2] * 2
+                           and rows["Max processes"][:2] == ["0", "0"]
+                           and rows["Max file size"][:2] == ["0", "0"]
+                           and rows["Max address space"][0] != "unlimited")
+    except (OSError, KeyError, IndexError):
+        pass
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            view["setsid"] = f.read().rsplit(")", 1)[1].split()[3] == str(pid)
+    except (OSError, IndexError):
+        pass
+    return view
