@@ -32,7 +32,7 @@ def _template(name: str) -> Template:
 
 
 def _page(*, title: str, body: str, script: str, body_class: str, description: str,
-          body_data: str = "", status_code: int = 200) -> HTMLResponse:
+          body_data: str = "", status_code: int = 200, head_extra: str = "") -> HTMLResponse:
     lec = content.lecture()
     html = _template("layout.html").substitute(
         page_title=escape(title),
@@ -43,6 +43,7 @@ def _page(*, title: str, body: str, script: str, body_class: str, description: s
         lecture_short=escape(_short_title(lec.title)),
         course=escape(lec.course),
         body=body,
+        head_extra=head_extra,
     )
     return HTMLResponse(html, status_code=status_code)
 
@@ -169,3 +170,14 @@ def chapter_page(chapter_id: int) -> HTMLResponse:
     return _page(title=f"{meta.id}. {meta.title} · {_short_title(lec.title)}", body=body,
                  script="/static/js/chapter.js", body_class="page-chapter",
                  description=meta.summary, body_data=f"{_data_attrs(meta)} {_widget_modules()}")
+
+
+@router.get("/instructor", response_class=HTMLResponse)
+def instructor_page() -> HTMLResponse:
+    """The instructor's dashboard; its data comes from /api/instructor/* with the token."""
+    lec = content.lecture()
+    return _page(title=f"Instructor · {_short_title(lec.title)}", body=_template("instructor.html").template,
+                 script="/static/js/instructor.js", body_class="page-instructor",
+                 description="Class progress, quiz item analysis, submissions and gradebook.",
+                 head_extra='<link rel="stylesheet" href="/static/css/instructor.css">\n'
+                            '<meta name="referrer" content="same-origin">\n')
