@@ -391,3 +391,112 @@ def test_no_twelve_word_run_is_shared_with_the_seed():
     for name, ws in _our_texts():
         shared = _runs(ws) & seed
         assert not shared, f"{name} repeats the seed: {' '.join(sorted(shared)[0])!r}"
+
+
+# --- the controls the prose names exist in the widgets ------------------------------------
+
+#: buttons every sim widget has (static/js/simwidget.js), whatever the sim
+FRAMEWORK_CONTROLS = {"run": "Run", "step": "Step", "reset": "Reset"}
+#: hooks the prose may already use for controls a sim is about to gain (SPEC v2 §6 adds
+#: `bc_chunks` to the bench); drop an entry once the manifest publishes it
+PENDING_CONTROLS = {("bench", "method=bc_chunks")}
+
+
+class _Controls(HTMLParser):
+    """Collects (data-ctl, text) for every element marked as a named control."""
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.found: list[tuple[str, str]] = []
+        self._open: list[list] = []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        for item in self._open:
+            item[2] += 1
+        if "data-ctl" in a:
+            assert "ctl" in (a.get("class") or "").split(), f"data-ctl={a['data-ctl']} without class ctl"
+            self._open.append([a["data-ctl"], "", 0])
+
+    def handle_endtag(self, tag):
+        for item in list(self._open):
+            if item[2] == 0:
+                self.found.append((item[0], item[1].strip()))
+                self._open.remove(item)
+            else:
+                item[2] -= 1
+
+    def handle_data(self, data):
+        for item in self._open:
+            item[1] += data
+
+
+def named_controls(fragment: str) -> list[tuple[str, str]]:
+    p = _Controls()
+    p.feed(fragment)
+    p.close()
+    return p.found
+
+
+def _norm(text: str) -> str:
+    """Compare labels by their letters and digits only: "BC (chunks)" ~ "BC chunks"."""
+    return "".join(ch for ch in text.casefold() if ch.isalnum())
+
+
+def _manifest_labels(sim: dict) -> dict[str, str | None]:
+    """Every control a sim publishes, by hook name → the label the widget shows (None if the
+    manifest does not say). Hook names: a param (`epsilon`), a choice (`method=dagger`), a
+    command (`evaluate`, `measure`). Reads both manifest shapes: `commands` as a list of names
+    or as {name: {label, ...}}."""
+    out: dict[str, str | None] = {}
+    labels = sim.get("labels") or {}
+    for name, p in sim["params"].items():
+        out[name] = p.get("label")
+        for choice in p.get("choices") or []:
+            out[f"{name}={choice}"] = labels.get(choice)
+    commands = sim["commands"]
+    if isinstance(commands, dict):
+        for name, spec in commands.items():
+            out[name] = (spec or {}).get("label")
+    else:
+        for name in commands:
+            out[name] = None
+    return out
+
+
+def test_every_named_control_exists_in_its_widget(client):
+    manifest = {s["id"]: s for s in client.get("/api/sims").json()}
+    problems = []
+    for c in content.chapters():
+        found = named_controls(content.chapter_html(c.id))
+        if not c.sims:
+            assert not found, f"chapter {c.id} has no widget but names controls {found}"
+            continue
+        assert len(c.sims) == 1, "a chapter with two sims needs data-sim on its hooks"
+        sim_id = c.sims[0]
+        published = _manifest_labels(manifest[sim_id])
+        for hook, text in found:
+            if hook in FRAMEWORK_CONTROLS:
+                if _norm(text) != _norm(FRAMEWORK_CONTROLS[hook]):
+                    problems.append(f"ch{c.id}: {text!r} for the {FRAMEWORK_CONTROLS[hook]} button")
+                continue
+            if hook not in published:
+                if (sim_id, hook) not in PENDING_CONTROLS:
+                    problems.append(f"ch{c.id}: {sim_id} has no control {hook!r} (named {text!r})")
+                continue
+            label = published[hook]
+            if label is not None and _norm(label) != _norm(text):
+                problems.append(f"ch{c.id}: {hook!r} is labelled {label!r}, the prose says {text!r}")
+    assert not problems, "\n".join(problems)
+
+
+def test_chapters_with_a_widget_name_its_controls():
+    for c in content.chapters():
+        if c.sims:
+            hooks = {h for h, _ in named_controls(content.chapter_html(c.id))}
+            assert "evaluate" in hooks, f"chapter {c.id} never names its evaluate button"
+
+
+def test_control_parser_reads_nested_markup():
+    got = named_controls('<p>Press <span class="ctl" data-ctl="evaluate">Run <b>200</b> episodes</span>.</p>')
+    assert got == [("evaluate", "Run 200 episodes")]
