@@ -12,7 +12,7 @@ from typing import Any, Iterator
 
 from fastapi import Request
 from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
-                        UniqueConstraint, create_engine, event)
+                        create_engine, event)
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 
@@ -42,8 +42,8 @@ class Student(Base):
     #: when the student first used their personal link (roster students only)
     joined_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
-    __table_args__ = (UniqueConstraint("join_hash", name="uq_students_join_hash"),
-                      UniqueConstraint("email_key", name="uq_students_email_key"))
+    __table_args__ = (Index("ix_students_join_hash", "join_hash", unique=True),
+                      Index("ix_students_email_key", "email_key", unique=True))
 
 
 class QuizAttempt(Base):

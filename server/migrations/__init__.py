@@ -43,9 +43,26 @@ def current(engine: Engine) -> str | None:
 def upgrade(engine: Engine, revision: str = "head") -> None:
     """Migrate the database behind ``engine`` to ``revision`` (default: the newest)."""
     cfg = config(engine)
-    with engine.begin() as conn:
-        cfg.attributes["connection"] = conn
-        tables = set(inspect(conn).get_table_names())
-        if "students" in tables and "alembic_version" not in tables:
-            command.stamp(cfg, BASELINE)
-        command.upgrade(cfg, revision)
+    sqlite = engine.dialect.name == "sqlite"
+    with engine.connect() as conn:
+        if sqlite:
+            # a batch migration rebuilds a table (copy, drop, rename): with foreign keys
+            # enforced, dropping a referenced table fails. The pragma only works outside a
+            # transaction; the keys are checked once the migration is done.
+            conn.exec_driver_sql("PRAGMA foreign_keys=OFF")
+            conn.commit()
+        try:
+            with conn.begin():
+                cfg.attributes["connection"] = conn
+                tables = set(inspect(conn).get_table_names())
+                if "students" in tables and "alembic_version" not in tables:
+                    command.stamp(cfg, BASELINE)
+                command.upgrade(cfg, revision)
+                if sqlite:
+                    broken = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+                    if broken:
+                        raise RuntimeError(f"the migration broke foreign keys: {broken[:5]}")
+        finally:
+            if sqlite:
+                conn.exec_driver_sql("PRAGMA foreign_keys=ON")
+                conn.commit()

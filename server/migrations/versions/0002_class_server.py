@@ -18,8 +18,9 @@ def upgrade() -> None:
         batch.add_column(sa.Column("join_hash", sa.String(64), nullable=True))
         batch.add_column(sa.Column("email_key", sa.String(320), nullable=True))
         batch.add_column(sa.Column("joined_at", sa.DateTime(timezone=True), nullable=True))
-        batch.create_unique_constraint("uq_students_join_hash", ["join_hash"])
-        batch.create_unique_constraint("uq_students_email_key", ["email_key"])
+    # unique indexes, not constraints: no table rebuild on SQLite, the same on PostgreSQL
+    op.create_index("ix_students_join_hash", "students", ["join_hash"], unique=True)
+    op.create_index("ix_students_email_key", "students", ["email_key"], unique=True)
     # an e-mail already stored keys its (first) student, so a roster import finds them
     op.execute(
         "UPDATE students SET email_key = lower(email) WHERE email IS NOT NULL AND id IN "
@@ -36,9 +37,9 @@ def downgrade() -> None:
     op.drop_index("ix_submissions_lab_student", "submissions")
     with op.batch_alter_table("submissions") as batch:
         batch.drop_column("regraded_at")
+    op.drop_index("ix_students_email_key", "students")
+    op.drop_index("ix_students_join_hash", "students")
     with op.batch_alter_table("students") as batch:
-        batch.drop_constraint("uq_students_email_key", type_="unique")
-        batch.drop_constraint("uq_students_join_hash", type_="unique")
         batch.drop_column("joined_at")
         batch.drop_column("email_key")
         batch.drop_column("join_hash")
