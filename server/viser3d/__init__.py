@@ -1,0 +1,59 @@
+"""3-D scenes with Viser (SPEC §9): the bench and the wind sim, per student, in the browser.
+
+* ``hub.py`` — the one Viser server of this process (127.0.0.1, internal port), its rooms
+  (one per watched sim session, named by an unguessable key) and the throttled update pump.
+* ``scenes.py`` — the bench and wind scenes, built per viewer from the sim's own dicts.
+* ``observer.py`` — the session observer that feeds a room, and the ``view3d`` command.
+* ``proxy.py`` — ``/viser/<key>/``: Viser's page and websocket through the main app.
+
+``start(app, settings)`` / ``stop(app)`` run in the app's lifespan; ``app.state.viser`` is the
+hub, or None with ``app.state.viser_off_reason`` saying why.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from .hub import Room, ViserHub, ViserUnavailable
+from .observer import SceneObserver, view3d
+from .proxy import router
+
+log = logging.getLogger("lecture.viser")
+
+__all__ = ["Room", "SceneObserver", "ViserHub", "ViserUnavailable", "router", "start", "stop",
+           "view3d", "view3d_for"]
+
+OFF_REASON = ("The 3-D view is off on this server: it was started with --no-viser. "
+              "The 2-D simulation above shows the same run.")
+
+
+def start(app: Any, settings: Any) -> None:
+    """Start the hub unless the settings turn it off; never fails the app's start-up."""
+    app.state.viser = None
+    app.state.viser_off_reason = None
+    if not getattr(settings, "viser", True):
+        app.state.viser_off_reason = OFF_REASON
+        return
+    hub = ViserHub()
+    try:
+        hub.start()
+    except Exception as e:   # missing package, no free port: the lecture still runs in 2-D
+        log.exception("the 3-D scene server did not start")
+        app.state.viser_off_reason = (f"The 3-D view is unavailable: its server did not start "
+                                      f"({type(e).__name__}: {e}).")
+        return
+    app.state.viser = hub
+
+
+def stop(app: Any) -> None:
+    """Stop the hub (frees Viser's port and threads)."""
+    hub = getattr(app.state, "viser", None)
+    app.state.viser = None
+    if hub is not None:
+        hub.stop()
+
+
+def view3d_for(app: Any, session: Any) -> dict:
+    """``view3d`` for a session of this app: ``{"url": ...}`` or ``ViserUnavailable``."""
+    return view3d(getattr(app.state, "viser", None), session,
+                  getattr(app.state, "viser_off_reason", None))

@@ -1,0 +1,197 @@
+"""``/viser/<key>/``: Viser's page and websocket, through the main app, for key holders only.
+
+Viser listens on 127.0.0.1 only and checks nothing itself (no auth, no Origin). This router
+is the door: the page is served for a live key only; the websocket (which Viser's client
+derives from the page address: ``ws(s)://<host>/viser/<key>``) must carry a live key and come
+from this app's own origin, and is then spliced to Viser with its ``viser-v<version>``
+subprotocol passed through. Client messages that ask for a public share link are dropped
+here (Viser's own handler is disabled too). When the key dies the spliced sockets close.
+"""
+from __future__ import annotations
+
+import asyncio
+import gzip
+import logging
+from functools import lru_cache
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import msgspec
+import websockets
+from fastapi import APIRouter, Request, WebSocket
+from fastapi.responses import JSONResponse, RedirectResponse, Response
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from .hub import ViserHub
+
+log = logging.getLogger("lecture.viser")
+router = APIRouter(tags=["3-D scenes"])
+
+#: client messages never forwarded: each would make Viser open a public tunnel (or close one)
+BLOCKED_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
+#: the largest message a page may send (camera and GUI updates are a few hundred bytes)
+MAX_CLIENT_MESSAGE = 256 * 1024
+#: close codes (RFC 6455 / Viser) passed on to the page as they are
+_POLICY = 1008
+
+#: headers on the page: it carries the key in its address, so it must not leak or be framed
+PAGE_HEADERS = {
+    "Cache-Control": "no-store",
+    "Referrer-Policy": "no-referrer",
+    "X-Frame-Options": "SAMEORIGIN",
+    "Content-Security-Policy": "frame-ancestors 'self'",
+    "X-Content-Type-Options": "nosniff",
+}
+
+
+@lru_cache(maxsize=1)
+def _page() -> tuple[bytes, bytes]:
+    """Viser's prebuilt single-file client, as it ships in the wheel (plain and gzipped)."""
+    import viser
+    raw = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_bytes()
+    return raw, gzip.compress(raw, 6)
+
+
+def _hub(app) -> ViserHub | None:
+    return getattr(app.state, "viser", None)
+
+
+def _off_reason(app) -> str:
+    return getattr(app.state, "viser_off_reason", None) or (
+        "The 3-D view is off on this server (it was started with --no-viser).")
+
+
+def _no_key() -> JSONResponse:
+    return JSONResponse({"detail": "No 3-D scene has this address: it belongs to a session that "
+                                   "has ended, or it was mistyped. Press “View in 3-D” beside "
+                                   "the simulation again for a fresh one."}, status_code=404)
+
+
+def same_origin(origin: str | None, host: str | None) -> bool:
+    """True when a browser's ``Origin`` names this very host (scheme http or https)."""
+    if not origin or not host:
+        return False
+    parts = urlsplit(origin)
+    return parts.scheme in ("http", "https") and parts.netloc.lower() == host.lower()
+
+
+@router.get("/viser", include_in_schema=False)
+@router.get("/viser/", include_in_schema=False)
+async def viser_root(request: Request) -> JSONResponse:
+    if _hub(request.app) is None:
+        return JSONResponse({"detail": _off_reason(request.app)}, status_code=404)
+    return JSONResponse({"detail": "3-D scenes open from a simulation: press “View in 3-D” "
+                                   "beside the bench (chapter 8) or the wind sim (chapter 4)."},
+                        status_code=404)
+
+
+@router.get("/viser/{key}", include_in_schema=False)
+async def viser_page_no_slash(request: Request, key: str) -> Response:
+    hub = _hub(request.app)
+    if hub is None:
+        return JSONResponse({"detail": _off_reason(request.app)}, status_code=404)
+    if hub.room(key) is None:
+        return _no_key()
+    # Viser's client derives its websocket from the page address minus one trailing slash
+    return RedirectResponse(f"/viser/{key}/", status_code=307, headers=PAGE_HEADERS)
+
+
+@router.get("/viser/{key}/", include_in_schema=False)
+async def viser_page(request: Request, key: str) -> Response:
+    hub = _hub(request.app)
+    if hub is None:
+        return JSONResponse({"detail": _off_reason(request.app)}, status_code=404)
+    if hub.room(key) is None:
+        return _no_key()
+    raw, packed = _page()
+    headers = dict(PAGE_HEADERS)
+    if "gzip" in request.headers.get("accept-encoding", ""):
+        headers["Content-Encoding"] = "gzip"
+        headers["Vary"] = "Accept-Encoding"
+        return Response(packed, media_type="text/html; charset=utf-8", headers=headers)
+    return Response(raw, media_type="text/html; charset=utf-8", headers=headers)
+
+
+def _blocked(data: bytes) -> bool:
+    """True for a client message that must not reach Viser (a share-link request)."""
+    try:
+        msg = msgspec.msgpack.decode(data)
+    except msgspec.DecodeError:
+        return False   # Viser rejects it itself
+    return isinstance(msg, dict) and msg.get("type") in BLOCKED_MESSAGES
+
+
+@router.websocket("/viser/{key}")
+async def viser_socket(websocket: WebSocket, key: str) -> None:
+    hub = _hub(websocket.app)
+    room = hub.room(key) if hub is not None else None
+    if room is None or not same_origin(websocket.headers.get("origin"),
+                                       websocket.headers.get("host")):
+        await websocket.close(_POLICY)   # before accept: the handshake is refused (HTTP 403)
+        return
+    offered = list(websocket.scope.get("subprotocols") or [])
+    try:
+        upstream = await websockets.connect(
+            f"ws://127.0.0.1:{hub.port}/{key}", subprotocols=offered or None,
+            compression=None, max_size=None, open_timeout=10, ping_interval=None)
+    except Exception:
+        log.warning("could not reach the 3-D scene server", exc_info=True)
+        await websocket.close(1011)
+        return
+    await websocket.accept(subprotocol=upstream.subprotocol)
+    loop = asyncio.get_running_loop()
+    done = asyncio.Event()
+
+    def close_link() -> None:   # the room died: called from any thread
+        loop.call_soon_threadsafe(done.set)
+    room.links.add(close_link)
+    if room.closed:
+        done.set()
+
+    async def to_page() -> None:
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await websocket.send_bytes(message)
+            else:
+                await websocket.send_text(message)
+
+    async def to_viser() -> None:
+        while True:
+            event = await websocket.receive()
+            if event["type"] == "websocket.disconnect":
+                return
+            data = event.get("bytes")
+            if data is None:
+                text = event.get("text")
+                if text is None:
+                    continue
+                data = text.encode()
+            if len(data) > MAX_CLIENT_MESSAGE:
+                await websocket.close(1009)
+                return
+            if _blocked(data):
+                continue
+            await upstream.send(data)
+
+    tasks = [asyncio.ensure_future(to_page()), asyncio.ensure_future(to_viser()),
+             asyncio.ensure_future(done.wait())]
+    code = 1000
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        if upstream.close_code not in (None, 1000, 1005, 1006):
+            code = upstream.close_code   # e.g. 1002: the page's Viser version does not match
+        elif done.is_set():
+            code = 1001                  # the session (and its key) ended
+    except (WebSocketDisconnect, websockets.ConnectionClosed):
+        pass
+    finally:
+        room.links.discard(close_link)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await upstream.close()
+        if websocket.application_state == WebSocketState.CONNECTED:
+            try:
+                await websocket.close(code)
+            except (RuntimeError, WebSocketDisconnect):   # the page left first
+                pass
