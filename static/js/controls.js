@@ -1,15 +1,15 @@
-// A sim's parameter controls, built from the `ready` schema: a slider with its live value
+// A sim's parameter controls, built from the manifest's params (choices named by its labels): a slider with its live value
 // for a bounded float/int, a segmented toggle for a choice, a checkbox for a bool.
 
 import { h } from "./dom.js";
-import { humanize } from "./evaltable.js";
+import { humanize } from "./simstate.js";
 
 /**
  * Fill `container` with one control per schema entry. `onChange(name, value, now)` is called
  * as a control moves (`now` = send at once rather than throttled). Returns `sync()`, which
  * writes `params` back into the controls.
  */
-export function buildControls(container, simId, schema, params, onChange) {
+export function buildControls(container, simId, schema, params, onChange, labels = {}) {
   container.replaceChildren();
   const inputs = {};
   for (const [name, p] of Object.entries(schema)) {
@@ -36,7 +36,7 @@ export function buildControls(container, simId, schema, params, onChange) {
       const radios = (p.choices || []).map((c) => {
         const r = h("input", { type: "radio", name: id, value: c });
         r.addEventListener("change", () => { if (r.checked) onChange(name, c, true); });
-        group.appendChild(h("label", {}, [r, h("span", {}, humanize(c))]));
+        group.appendChild(h("label", {}, [r, h("span", {}, humanize(c, labels))]));
         return r;
       });
       inputs[name] = { radios };

@@ -1,20 +1,11 @@
-// Turning an `evaluate` result into tables: a sim module's own `evaluateTable(data)`, or a
-// generic flattening of nested dicts (a dict of dicts such as `methods` becomes a matrix with
-// one row per method; everything else becomes name / value rows). Pure: data in, tables out.
+// Turning an `evaluate` result into tables: a sim module's own `evaluateTable(data, labels)`,
+// or a generic flattening of nested dicts (a dict of dicts such as `methods` becomes a matrix
+// with one row per method; everything else becomes name / value rows). Method names come from
+// the sim's manifest (`labels`). Pure: data in, tables out.
 
-const NAMES = {
-  bc: "BC", dagger: "DAgger", diffusion: "Diffusion", gmm: "Gaussian mixture", cvae: "CVAE (ACT)",
-  act: "ACT", mean: "Mean regression", multimodal: "Multimodal", history: "With history",
-  memoryless: "Memoryless", ddpm: "DDPM", ddim: "DDIM", gail: "GAIL",
-  diffusion_dagger: "Diffusion + DAgger",
-};
+import { humanize } from "./simstate.js";
 
-/** "crash_rate" → "crash rate"; known method ids get their proper names. */
-export function humanize(key) {
-  if (NAMES[key]) return NAMES[key];
-  const s = String(key).replace(/[_.]+/g, " ").trim();
-  return s.charAt(0).toUpperCase() + s.slice(1);
-}
+export { humanize };
 
 const SHARE = /(rate|fraction|accuracy|reduction|share|prob|probability)$/i;
 
@@ -51,7 +42,7 @@ function flatten(obj, prefix = "", out = {}) {
 }
 
 /** Generic tables for any nested result dict: [{caption, columns, rows}]. */
-export function genericTables(data) {
+export function genericTables(data, labels = {}) {
   const tables = [];
   const rest = {};
   for (const [k, v] of Object.entries(data || {})) {
@@ -61,8 +52,8 @@ export function genericTables(data) {
       const cols = [...new Set(rowsFlat.flatMap(([, f]) => Object.keys(f)))];
       tables.push({
         caption: humanize(k),
-        columns: ["", ...cols.map(humanize)],
-        rows: rowsFlat.map(([name, f]) => [humanize(name), ...cols.map((c) => formatValue(c, f[c]))]),
+        columns: ["", ...cols.map((c) => humanize(c))],
+        rows: rowsFlat.map(([name, f]) => [humanize(name, labels), ...cols.map((c) => formatValue(c, f[c]))]),
         rowHeaders: true,
       });
     } else if (isDict(v)) {
@@ -84,13 +75,13 @@ export function genericTables(data) {
 }
 
 /** The module's table(s) if it has `evaluateTable`, else the generic ones. */
-export function evaluateTables(module, data) {
+export function evaluateTables(module, data, labels = {}) {
   if (module && typeof module.evaluateTable === "function") {
-    const t = module.evaluateTable(data);
+    const t = module.evaluateTable(data, labels);
     const list = Array.isArray(t) ? t : [t];
     return list.filter(Boolean).map((x) => ({ rowHeaders: true, caption: "", ...x }));
   }
-  return genericTables(data);
+  return genericTables(data, labels);
 }
 
 /** Build a <table> element for one table description. */

@@ -3,12 +3,8 @@
 // trail are the chosen learner; chunk policies also show the positions they plan to drive
 // through (dashed). A red cross marks a failure: off the lane, or on the rock.
 
-import { car, clear, color, cross, polyline, polygon, dots, label, font } from "../draw.js";
+import { car, color, cross, polyline, polygon, dots, label, font } from "../draw.js";
 
-const NAMES = {
-  bc: "BC", dagger: "DAgger", diffusion: "Diffusion", gmm: "Gaussian mixture",
-  cvae: "CVAE (ACT)", diffusion_dagger: "Diffusion + DAgger",
-};
 const FAILURES = { lane_departure: "left the lane", rock_hit: "hit the rock", timeout: "ran out of time" };
 
 const NARROW = 560;   // below this canvas width the camera follows the car over 9 lane units
@@ -71,7 +67,6 @@ function banner(ctx, view, text, fill) {
 
 export default {
   aspect: 2.2,
-  evaluate: { label: "Run 200 episodes", args: { episodes: 200 } },
   legend: [
     { color: "teal", label: "where the two demonstrators drove (one per fork)" },
     { color: "warm", label: "learner's car, trail and planned chunk (dashed)" },
@@ -79,7 +74,6 @@ export default {
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const scene = view.scene;
     if (!scene || !scene.x) return;
     const st = view.state;
@@ -90,7 +84,7 @@ export default {
     const method = st?.method || view.params?.method || "bc";
     const noise = typeof view.params?.noise === "number" ? view.params.noise : st?.noise;
     if (!st) {
-      label(ctx, `${NAMES[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
+      label(ctx, `${view.labels[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
         12, 20, { weight: 600, size: 14 });
       return;
     }
@@ -111,7 +105,7 @@ export default {
     ctx.fillStyle = color("card", 0.85);
     ctx.fillRect(0, 0, view.width, 44);
     ctx.restore();
-    label(ctx, `${NAMES[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
+    label(ctx, `${view.labels[method] || method}${typeof noise === "number" ? ` · noise ${noise.toFixed(3)}` : ""}`,
       12, 20, { weight: 600, size: 14 });
 
     const where = st.failure ? FAILURES[st.failure] || st.failure
@@ -123,7 +117,7 @@ export default {
       const s = view.summary;
       const text = s.outcome === "success"
         ? `Made it by the ${s.fork || "?"} fork in ${s.steps} steps`
-        : `${NAMES[s.method] || s.method} ${FAILURES[s.outcome] || s.outcome} after ${s.steps} steps`;
+        : `${view.labels[s.method] || s.method} ${FAILURES[s.outcome] || s.outcome} after ${s.steps} steps`;
       banner(ctx, view, text, s.outcome === "success" ? color("ink") : color("red"));
     }
   },
@@ -135,10 +129,10 @@ export default {
     return `step ${st.t}${st.fork ? ` · ${st.fork} fork` : ""}${end}`;
   },
 
-  evaluateTable(data) {
+  evaluateTable(data, labels) {
     const pct = (v) => `${(100 * v).toFixed(1)} %`;
     const rows = Object.entries(data.methods || {}).map(([name, m]) => [
-      NAMES[name] || name, pct(m.success_rate), pct(m.lane_departure_rate), pct(m.rock_hit_rate),
+      labels[name] || name, pct(m.success_rate), pct(m.lane_departure_rate), pct(m.rock_hit_rate),
       pct(m.left_fraction), pct(m.right_fraction),
     ]);
     return {

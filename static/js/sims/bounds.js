@@ -4,7 +4,7 @@
 // running mistake count); Measure adds points measured on the road world, one horizon at a
 // time as the server reports them, and the fitted slopes.
 
-import { clear, color, scale, axes, polyline, dots, label, legend } from "../draw.js";
+import { color, scale, axes, polyline, dots, label, legend } from "../draw.js";
 
 const log10 = Math.log10;
 
@@ -38,8 +38,6 @@ const fmt = (v) => (v >= 1 ? String(+v.toPrecision(3)) : String(+v.toPrecision(1
 
 export default {
   aspect: 4 / 3,
-  buttons: [{ label: "Measure", command: "measure", args: { episodes: 1000 } }],
-  evaluate: { label: "Run 1000 episodes per horizon", args: { episodes: 1000 } },
   legend: [
     { color: "warm", label: "BC: ε·H² bound, measured cost" },
     { color: "teal", label: "DAgger: ε·H bound, measured cost" },
@@ -47,7 +45,6 @@ export default {
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const rect = layout(view);
     const params = view.params || {};
     const eps = params.epsilon ?? 0.05;
@@ -138,20 +135,20 @@ export default {
     return `H ${st.h} · live cars' mistakes: BC ${st.bc_cost.toFixed(1)}, DAgger ${st.dagger_cost.toFixed(1)}`;
   },
 
-  evaluateTable(data) {
+  evaluateTable(data, labels) {
     const e = data.epsilon;
     const n = (v) => (v === null || v === undefined ? "—" : (+v).toPrecision(3));
     return [
       {
         caption: `Mistakes per episode at ε = ${e}, ${data.episodes} episodes per horizon`,
-        columns: ["H", "BC measured", "ε·H²", "DAgger measured", "ε·H"],
+        columns: ["H", `${labels.bc} measured`, "ε·H²", `${labels.dagger} measured`, "ε·H"],
         rows: data.horizons.map((h, i) => [String(h), n(data.bc_cost[i]), n(e * h * h),
                                            n(data.dagger_cost[i]), n(e * h)]),
       },
       {
         caption: "Log–log slope of cost against H",
         columns: ["", "measured", "theory"],
-        rows: [["BC", n(data.bc_slope), "2"], ["DAgger", n(data.dagger_slope), "1"]],
+        rows: [[labels.bc, n(data.bc_slope), "2"], [labels.dagger, n(data.dagger_slope), "1"]],
       },
     ];
   },

@@ -3,7 +3,7 @@
 // denoising step running downward; bottom panel: the demo density (teal), the
 // mean-regression action (blue) and where this batch's candidates are now (warm).
 
-import { clear, color, scale, axes, polyline, polygon, dots, label } from "../draw.js";
+import { color, scale, axes, polyline, polygon, dots, label } from "../draw.js";
 
 const X_RANGE = [-2, 2];          // candidates start as N(0, 1) noise, so look wider than [−1, 1]
 
@@ -30,8 +30,6 @@ const clampX = (v) => Math.max(X_RANGE[0], Math.min(X_RANGE[1], v));
 
 export default {
   aspect: 1,
-  buttons: [{ label: "Sample", command: "sample", args: {} }],
-  stateCommands: ["sample"],
   legend: [
     { color: "teal", label: "demonstrated actions (density)" },
     { color: "blue", label: "mean-regression action" },
@@ -39,7 +37,6 @@ export default {
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const { top, bottom } = layout(view);
     const scene = view.scene || {};
     const st = view.state;
@@ -74,7 +71,7 @@ export default {
         { fill: color("warm"), r: 4, stroke: color("card") });
       const narrow = view.width < 480;
       const where = st.landed ? (narrow ? "landed" : `landed after ${st.steps} steps`) : `step ${st.step} / ${st.steps}`;
-      label(ctx, `${st.sampler.toUpperCase()} · ${where}`, top.x, top.y - 10, { weight: 600 });
+      label(ctx, `${view.labels[st.sampler] || st.sampler} · ${where}`, top.x, top.y - 10, { weight: 600 });
       if (!st.landed && !narrow) {
         label(ctx, `noise level √(1−ᾱ) = ${st.noise_level.toFixed(2)}`, top.x + top.w, top.y - 10,
           { fill: color("muted"), align: "right" });
@@ -131,14 +128,13 @@ export default {
     return `batch ${st.batch} · ${phase}` + (t.total ? ` · left ${t.left} · right ${t.right} · valley ${t.valley}` : "");
   },
 
-  evaluateTable(data) {
+  evaluateTable(data, labels) {
     const pct = (v) => `${(100 * v).toFixed(1)} %`;
-    const names = { ddpm: "DDPM", ddim: "DDIM", mean: "Mean regression (MSE)" };
     const rows = Object.entries(data.methods || {}).map(([k, m]) => [
-      names[k] || k, k === "mean" ? "—" : String(m.steps), pct(m.near_mode_fraction),
+      labels[k] || k, k === "mean" ? "—" : String(m.steps), pct(m.near_mode_fraction),
       pct(m.valley_fraction), pct(m.left_fraction), pct(m.right_fraction),
     ]);
-    rows.unshift([`Your ${String(data.sampler).toUpperCase()}`, String(data.steps),
+    rows.unshift([`Your ${labels[data.sampler] || data.sampler}`, String(data.steps),
       pct(data.near_mode_fraction), pct(data.valley_fraction), pct(data.left_fraction),
       pct(data.right_fraction)]);
     return {

@@ -3,7 +3,7 @@
 // D(s, a) — teal where it says "expert", warm where it says "policy". Right: D's accuracy on
 // fresh pairs and the energy distance between the two clouds, round by round.
 
-import { clear, color, scale, polyline, dots, label, axes } from "../draw.js";
+import { color, scale, polyline, dots, label, axes } from "../draw.js";
 
 const NARROW = 560;  // CSS px: below this the plots go under the field
 
@@ -47,19 +47,13 @@ export default {
   get aspect() {
     return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.62 : 16 / 9;
   },
-  evaluate: { label: "Run 30 rounds", args: { rounds: 30 } },
   fps: 5,  // one adversarial round per frame: slow enough to watch the clouds merge
-  buttons: [
-    { label: "Train D", command: "train_d", args: {} },
-    { label: "Policy step", command: "policy_step", args: {} },
-  ],
   legend: [
     { color: "teal", label: "expert pairs (s, a)" },
     { color: "warm", label: "policy pairs" },
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const scene = view.scene || {};
     const L = layout(view);
     const [s0, s1] = scene.s_range || [-0.5, 2.5];

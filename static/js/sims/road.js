@@ -3,7 +3,7 @@
 // lie, the warm car leaves a trail, rings mark the steps where its steering slipped. An inset
 // shows the whole road and the whole trail.
 
-import { car, clear, color, cross, polyline, dots, label, font } from "../draw.js";
+import { car, color, cross, polyline, dots, label, font } from "../draw.js";
 
 const VIEW_WIDTH = 34;            // world units across the main view
 
@@ -50,7 +50,6 @@ function drawInset(ctx, view, scene, frames, st) {
 
 export default {
   aspect: 16 / 9,
-  evaluate: { label: "Run 200 episodes", args: { episodes: 200 } },
   legend: [
     { color: "teal", label: "expert's demonstrations (band)" },
     { color: "warm", label: "learner's car and trail" },
@@ -59,7 +58,6 @@ export default {
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const scene = view.scene;
     if (!scene || !scene.centre) return;
     const st = view.state;
@@ -81,7 +79,8 @@ export default {
     if (view.width >= 480) drawInset(ctx, view, scene, frames, st);
 
     // the heads-up line
-    const method = (st?.method || view.params?.method || "bc") === "dagger" ? "DAgger" : "BC";
+    const id = st?.method || view.params?.method || "bc";
+    const method = view.labels[id] || id;
     const eps = view.params?.epsilon;
     label(ctx, `${method} policy${typeof eps === "number" ? ` · ε = ${eps.toFixed(3)}` : ""}`, 12, 22,
       { weight: 600, size: 14 });
@@ -112,10 +111,10 @@ export default {
            ` · mistakes vs expert ${st.mistakes}${st.crashed ? " · crashed" : ""}`;
   },
 
-  evaluateTable(data) {
+  evaluateTable(data, labels) {
     const pct = (v) => `${(100 * v).toFixed(1)} %`;
     const rows = Object.entries(data.methods || {}).map(([name, m]) => [
-      name === "dagger" ? "DAgger" : "BC", pct(m.crash_rate), m.mean_off_road_steps.toFixed(1),
+      labels[name] || name, pct(m.crash_rate), m.mean_off_road_steps.toFixed(1),
       pct(m.expert_state_error), pct(m.own_state_error), m.mean_mistakes.toFixed(1),
       m.mean_slips.toFixed(1),
     ]);

@@ -2,7 +2,7 @@
 // demonstrated drives (half swerve left of the rock, half right). Warm: the cars driven by
 // the chosen policy, their trails and the part of the current plan still to execute.
 
-import { clear, color, scale, polyline, dots, label } from "../draw.js";
+import { color, scale, polyline, dots, label } from "../draw.js";
 
 function layout(view) {
   const padL = 56, padR = 16, padT = 26, padB = 40;
@@ -21,7 +21,6 @@ function roundRect(ctx, x, y, w, h, r) {
 
 export default {
   aspect: 3 / 2,
-  evaluate: { label: "Run 200 cars", args: { episodes: 200 } },
   legend: [
     { color: "teal", label: "demonstrations (left and right)" },
     { color: "warm", label: "cars driven by the policy" },
@@ -29,7 +28,6 @@ export default {
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const scene = view.scene || {};
     const r = layout(view);
     const steps = scene.steps || 48;
@@ -121,11 +119,10 @@ export default {
     return `step ${st.step} · ${st.y.length} cars · crashed ${crashed}`;
   },
 
-  evaluateTable(data) {
+  evaluateTable(data, labels) {
     const pct = (v) => `${(100 * v).toFixed(1)} %`;
-    const names = { mean: "Mean regression (MSE)", multimodal: "Multimodal (mixture density net)" };
     const rows = Object.entries(data.methods || {}).map(([k, m]) => [
-      names[k] || k, pct(m.crash_rate), pct(m.left_fraction), pct(m.right_fraction),
+      labels[k] || k, pct(m.crash_rate), pct(m.left_fraction), pct(m.right_fraction),
     ]);
     const [lo, hi] = data.demo_modes || [0, 0];
     const fmt = (v) => (v >= 0 ? "+" : "") + v.toFixed(2);

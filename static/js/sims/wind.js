@@ -3,7 +3,7 @@
 // from the same start under the same wind and gusts. Right: the true wind (teal, what the
 // teacher is handed) and the student's estimate (warm). Bottom: distance from the line.
 
-import { clear, color, scale, polyline, dots, label, axes } from "../draw.js";
+import { color, scale, polyline, dots, label, axes } from "../draw.js";
 
 const NARROW = 560;  // CSS px: below this the canvas gets taller and the panels narrower
 
@@ -44,14 +44,12 @@ export default {
   get aspect() {
     return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.9 : 16 / 10;
   },
-  evaluate: { label: "Run 200 episodes", args: { episodes: 200 } },
   legend: [
     { color: "warm", label: "robot (student: sees only its history)" },
     { color: "teal", label: "teacher's ghost (told the wind)" },
   ],
 
   draw(ctx, view) {
-    clear(ctx, view);
     const scene = view.scene || {};
     const L = layout(view);
     const dt = scene.dt || 0.05;
