@@ -19,7 +19,7 @@ class Settings(BaseModel):
     class_mode: bool = False
     """students need a join code or a roster link to register"""
     viser: bool = True
-    """start the 3-D scene server (SPEC §9) — accepted, not built yet: nothing starts"""
+    """start the 3-D scene server (SPEC §9): Viser on 127.0.0.1, reached through /viser/<key>/"""
     dev_grader: bool = False
     """LOUD development switch: grade even when sandbox layers are missing"""
     rate_limit_per_minute: int = 30
