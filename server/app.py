@@ -15,6 +15,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 import sims
 from sims.cache import ModelCache
 
+from . import viser3d
 from .db import Database
 from .routers import apidocs, chapters, health, instructor, labs, pages, quizzes, students
 from .routers import sims as sims_router
@@ -88,9 +89,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             print(f"Class mode: students join with the code {app.state.join_code} "
                   f"(or open /?join={app.state.join_code})", flush=True)
         _start_grader(app, settings)
+        viser3d.start(app, settings)  # 3-D scenes (SPEC §9); off with --no-viser
         if settings.train_on_startup:
             app.state.runtime.ensure_all()  # in the background: start-up never waits
         yield
+        viser3d.stop(app)
         app.state.runtime.shutdown()
         if app.state.grader is not None:
             app.state.grader.stop()
@@ -127,8 +130,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     # security headers on every response, and every request body capped (also chunked ones)
     app.add_middleware(SecurityMiddleware, max_body=MAX_BODY_BYTES)
+    app.add_middleware(viser3d.PageSecurity)  # outermost: Viser's page gets its own CSP
 
-    for module in (apidocs, health, chapters, quizzes, students, sims_router, labs, instructor, pages):
+    for module in (apidocs, health, chapters, quizzes, students, sims_router, labs, instructor,
+                   viser3d, pages):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
