@@ -16,21 +16,51 @@ from typing import Any
 
 from .hub import Room, ViserHub, ViserUnavailable
 from .observer import SceneObserver, view3d
-from .proxy import router
+from .scenes import VIEWS
+from .proxy import PageSecurity, router
 
 log = logging.getLogger("lecture.viser")
 
-__all__ = ["Room", "SceneObserver", "ViserHub", "ViserUnavailable", "router", "start", "stop",
-           "view3d", "view3d_for"]
+__all__ = ["PageSecurity", "Room", "SceneObserver", "ViserHub", "ViserUnavailable", "router",
+           "start", "stop", "view3d", "view3d_for"]
 
 OFF_REASON = ("The 3-D view is off on this server: it was started with --no-viser. "
               "The 2-D simulation above shows the same run.")
+
+
+def _register_view3d(app: Any) -> None:
+    """``view3d`` on every bench and wind socket (it answers with the reason when off)."""
+    from sims.base import CommandError
+
+    from ..sessions import ServerCommand
+
+    async def handler(session: Any, args: dict) -> dict:
+        if args:
+            raise CommandError(f"view3d takes no arguments, got {sorted(args)}")
+        if getattr(app.state.settings, "class_mode", False):
+            entry = app.state.live_sessions.get(id(session)) or {}
+            if entry.get("student") is None:
+                raise CommandError("the 3-D view is for signed-in students: open the lecture "
+                                   "from your class link first")
+        try:
+            return view3d_for(app, session)
+        except ViserUnavailable as e:
+            raise CommandError(str(e)) from None
+
+    runtime = app.state.runtime
+    for sim_id in VIEWS:
+        if sim_id in runtime.sims:
+            runtime.register_command(sim_id, "view3d", ServerCommand(
+                "View in 3-D", handler,
+                help="a private 3-D view of this run, in the page or a new tab (SPEC §9)"))
 
 
 def start(app: Any, settings: Any) -> None:
     """Start the hub unless the settings turn it off; never fails the app's start-up."""
     app.state.viser = None
     app.state.viser_off_reason = None
+    if hasattr(app.state, "runtime"):
+        _register_view3d(app)
     if not getattr(settings, "viser", True):
         app.state.viser_off_reason = OFF_REASON
         return

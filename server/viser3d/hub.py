@@ -76,7 +76,7 @@ class Room:
         self.post(0, state)
 
     def set_params(self, params: dict) -> None:
-        self.snap.params = dict(params)
+        self.snap.params = {**self.snap.params, **params}   # sessions report only the changes
         self.version += 1
 
     def set_phase(self, phase: str) -> None:
@@ -118,7 +118,8 @@ class ViserHub:
         server.request_share_url = _no_share_url
         server.disconnect_share_url = _no_share_url
         server.gui.configure_theme(show_share_button=False, show_logo=False, dark_mode=False,
-                                   control_layout="collapsible", brand_color=(14, 138, 134))
+                                   brand_color=(14, 138, 134))
+        server.gui.main_panel.dock_right()
         # plain light: the default image-based lighting washes the lecture's colours out
         server.scene.configure_environment_map(hdri=None)
         server.scene.configure_default_lights(enabled=True, cast_shadow=False)

@@ -39,9 +39,51 @@ PAGE_HEADERS = {
     "Cache-Control": "no-store",
     "Referrer-Policy": "no-referrer",
     "X-Frame-Options": "SAMEORIGIN",
-    "Content-Security-Policy": "frame-ancestors 'self'",
     "X-Content-Type-Options": "nosniff",
 }
+
+
+#: the page's Content-Security-Policy. Viser's single-file client unpacks itself: a zstd
+#: decoder in WebAssembly inflates the bundle, which then runs as an inline module script, so
+#: this one page (vendor code only, nothing a user wrote) needs inline scripts and WebAssembly;
+#: everything else stays as strict as the app's own pages.
+PAGE_CSP = "; ".join([
+    "default-src 'self'",
+    "script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval' blob:",
+    "style-src 'self' 'unsafe-inline'",
+    "img-src 'self' data: blob:",
+    "font-src 'self' data:",
+    "connect-src 'self' data: blob:",
+    "worker-src 'self' blob:",
+    "object-src 'none'",
+    "base-uri 'none'",
+    "form-action 'none'",
+    "frame-ancestors 'self'",
+])
+
+
+class PageSecurity:
+    """ASGI middleware, outermost: gives ``/viser/<key>/`` pages ``PAGE_CSP`` in place of the
+    app-wide policy (which forbids the inline script Viser's client is made of)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        path = scope.get("path", "")
+        if scope["type"] != "http" or not (path.startswith("/viser/") and path.endswith("/")
+                                           and path.count("/") == 3):
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_csp(message) -> None:
+            if message["type"] == "http.response.start":
+                headers = [(k, v) for k, v in message.get("headers", [])
+                           if k.lower() != b"content-security-policy"]
+                headers.append((b"content-security-policy", PAGE_CSP.encode()))
+                message = {**message, "headers": headers}
+            await send(message)
+        await self.app(scope, receive, send_with_csp)
 
 
 @lru_cache(maxsize=1)
