@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -12,6 +13,39 @@ from pathlib import Path
 # (and the grader's zygote must be single-threaded). Set before numpy is first imported.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+
+
+#: connections + requests in progress before new requests get 503, and the idle timeout of a
+#: kept-alive connection: a few hundred students each with a sim stream fit well inside
+MAX_CONNECTIONS = 1000
+KEEP_ALIVE_SECONDS = 5
+#: the descriptors the server asks for at start-up (soft limit, up to the hard one), so
+#: MAX_CONNECTIONS sockets cannot exhaust the descriptors the database and grader need
+OPEN_FILES = 8192
+
+
+class _RedactTokens(logging.Filter):
+    """Keeps the value of a ``token=`` query parameter (the sim sockets') out of the access log."""
+
+    _pattern = re.compile(r"([?&]token=)[^&\s]*")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(self._pattern.sub(r"\1***", a) if isinstance(a, str) else a
+                                for a in record.args)
+        elif isinstance(record.msg, str):
+            record.msg = self._pattern.sub(r"\1***", record.msg)
+        return True
+
+
+def _raise_open_files(wanted: int = OPEN_FILES) -> int:
+    import resource
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    target = wanted if hard == resource.RLIM_INFINITY else min(wanted, hard)
+    if soft != resource.RLIM_INFINITY and soft < target:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+        return target
+    return soft
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -28,8 +62,12 @@ def _serve(args: argparse.Namespace) -> int:
                         viser=not args.no_viser, dev_grader=args.dev_grader,
                         train_on_startup=not args.no_train)
     print(f"Lecture at http://{args.host}:{args.port}/  (API docs at /docs)", flush=True)
+    _raise_open_files()
+    for name in ("uvicorn.access", "uvicorn.error"):
+        logging.getLogger(name).addFilter(_RedactTokens())
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
-                ws_max_size=1024 * 1024)
+                ws_max_size=1024 * 1024, limit_concurrency=MAX_CONNECTIONS,
+                timeout_keep_alive=KEEP_ALIVE_SECONDS, h11_max_incomplete_event_size=16 * 1024)
     return 0
 
 

@@ -83,8 +83,7 @@ def drift(W: np.ndarray | None, held_out: tuple[np.ndarray, np.ndarray]) -> floa
     return float(np.mean(np.abs(visited[..., 0])))
 
 
-def _world():
-    rng = np.random.default_rng(6)
+def _world(rng: np.random.Generator):
     demo_road = road(rng, H_ROUND)[None]
     held_out = (np.stack([road(rng, H_EVAL) for _ in range(N_EVAL)]),
                 rng.normal(0.0, SLIP, (N_EVAL, H_EVAL)))
@@ -117,8 +116,8 @@ def run_dagger(call, ctx: Context) -> dict:
         if "raised" in ctx.cache["dagger"]:
             raise ctx.cache["dagger"]["raised"]
         return ctx.cache["dagger"]
-    D_obs, D_act, held_out = _world()
-    rng = np.random.default_rng(7)
+    D_obs, D_act, held_out = _world(ctx.rng("world"))
+    rng = ctx.rng("rounds")
     W = fit(D_obs, D_act)
     bc = drift(W, held_out)
     run = {"bc_drift": bc, "expert_drift": drift(None, held_out), "drift": [bc],
@@ -172,8 +171,8 @@ def _dagger_rounds(call, run, D_obs, D_act, W, held_out, rng) -> None:
 
 # ---- structural tests -------------------------------------------------------------------
 
-def _small_case(seed: int, n_old: int, n_new: int, obs_dim: int = 2, act_dim: int = 1):
-    rng = np.random.default_rng(seed)
+def _small_case(rng: np.random.Generator, n_old: int, n_new: int, obs_dim: int = 2,
+                act_dim: int = 1):
     return (rng.normal(size=(n_old, obs_dim)), rng.normal(size=(n_old, act_dim)),
             rng.normal(size=(n_new, obs_dim)), rng.normal(size=(n_new, act_dim)))
 
@@ -191,7 +190,7 @@ def _found(rows: np.ndarray, wanted: np.ndarray) -> int:
 
 def _aggregate_small(call, ctx: Context):
     if "small" not in ctx.cache:
-        case = _small_case(11, 4, 3)
+        case = _small_case(ctx.rng("small"), 4, 3)
         out = call("aggregate", *case)
         ctx.cache["small"] = (case, out)
     return ctx.cache["small"]
@@ -264,7 +263,7 @@ def in_order(call, ctx: Context) -> Verdict:
 
 @suite.test("values come back unchanged", 1)
 def exact_values(call, ctx: Context) -> Verdict:
-    case = _small_case(23, 3, 2, obs_dim=3, act_dim=2)
+    case = _small_case(ctx.rng("exact"), 3, 2, obs_dim=3, act_dim=2)
     case = tuple(c * 1e3 + 1 / 3 for c in case)   # many significant digits, non-integer
     obs, act = check_dataset(call("aggregate", *case), None, 3, 2)
     want_obs, want_act = ctx.ref.aggregate(*case)

@@ -1,11 +1,19 @@
 """Hidden tests for gail-reward (trusted; they stay on the server).
 
 The value tests compare the student's discriminator and reward with the reference on inputs
-chosen to expose the usual slips (no sigmoid, a flipped sign, log D, no clipping). The last
-test plays GAIL's adversarial game here in the parent: the parent trains a logistic
-discriminator on expert vs policy samples, scores the samples with the student's
-``discriminator``, turns the scores into rewards with the student's ``reward`` and takes a
-policy-gradient step on a Gaussian policy. No expert reward exists anywhere in the loop.
+drawn afresh for every submission, shaped to expose the usual slips (no sigmoid, a flipped
+sign, log D, no clipping). The last test plays GAIL's adversarial game here in the parent, in
+a task where the reward's *shape* matters: episodes end when the agent steps off a platform,
+and the policy-gradient step uses the raw rewards (no normalisation). The parent trains a
+logistic discriminator on expert vs policy (state, action) features, scores them with the
+student's ``discriminator``, turns the policy's scores into rewards with the student's
+``reward``, and takes a REINFORCE step on a Gaussian policy. No task reward exists anywhere.
+
+Why the shape matters here (Kostrikov et al. 2019, "Discriminator-Actor-Critic"): an episode
+that ends collects no more reward. With −log(1 − D) ≥ 0 every step survived adds to the
+return, so the policy learns to stay and to look like the expert. With log D < 0 every step
+costs, so the quickest way to a higher return is to end the episode: the policy learns to
+walk off the platform, whatever the discriminator says.
 """
 from __future__ import annotations
 
@@ -37,14 +45,18 @@ def _scores(call, z, w, b) -> np.ndarray:
 
 # ---- the discriminator ---------------------------------------------------------------------
 
-_rng = np.random.default_rng(8)
-Z = _rng.normal(size=(6, 2))
-W = np.array([1.3, -0.7])
-B = 0.4
+def _d_case(ctx: Context):
+    """This submission's (z, w, b): six samples, weights and a bias that make every slip visible."""
+    def make(rng):
+        z = rng.normal(size=(6, 2))
+        w = rng.uniform(0.6, 1.6, 2) * np.array([1.0, -1.0])
+        return z, w, float(rng.uniform(0.2, 0.8))
+    return ctx.inputs("discriminator", make)
 
 
 @suite.test("discriminator: one score per sample, shape (N,)", 1)
 def d_shape(call, ctx: Context) -> Verdict:
+    Z, W, B = _d_case(ctx)
     got = _scores(call, Z, W, B)
     n = len(Z)
     if got.shape == (n,):
@@ -58,6 +70,7 @@ def d_shape(call, ctx: Context) -> Verdict:
 
 @suite.test("discriminator: the logistic of z·w + b", 2)
 def d_values(call, ctx: Context) -> Verdict:
+    Z, W, B = _d_case(ctx)
     got = _scores(call, Z, W, B).reshape(-1)
     want = ctx.ref.discriminator(Z, W, B)
     if _close(got, want):
@@ -78,12 +91,14 @@ def d_values(call, ctx: Context) -> Verdict:
     if _close(got, np.tanh(logits)):
         raise Wrong("That is tanh, which ranges over (−1, 1). A probability needs the sigmoid.")
     raise Wrong(f"Your scores differ from sigmoid(z·w + b) by up to "
-                f"{fmt(float(np.max(np.abs(got - want))))}.")
+                f"{fmt(float(np.max(np.abs(got - want))), 2)}.")
 
 
 @suite.test("discriminator: still a probability for very confident inputs", 1)
 def d_extreme(call, ctx: Context) -> Verdict:
-    z = np.array([[800.0, 0.0], [-800.0, 0.0], [40.0, 0.0], [-40.0, 0.0]])
+    big, mid = ctx.inputs("extreme", lambda rng: (float(rng.uniform(700, 900)),
+                                                  float(rng.uniform(38, 45))))
+    z = np.array([[big, 0.0], [-big, 0.0], [mid, 0.0], [-mid, 0.0]])
     w, b = np.array([1.0, 0.0]), 0.0
     got = _scores(call, z, w, b).reshape(-1)
     want = ctx.ref.discriminator(z, w, b)
@@ -99,7 +114,11 @@ def d_extreme(call, ctx: Context) -> Verdict:
 
 # ---- the reward ----------------------------------------------------------------------------
 
-D_MID = np.array([0.1, 0.3, 0.5, 0.8, 0.95])
+def _d_mid(ctx: Context) -> np.ndarray:
+    """Five scores spread over (0.05, 0.97), drawn for this submission."""
+    return ctx.inputs("scores", lambda rng: np.sort(np.r_[rng.uniform(0.05, 0.2),
+                                                         rng.uniform(0.25, 0.75, 3),
+                                                         rng.uniform(0.85, 0.97)]))
 
 
 def _rewards(call, D) -> np.ndarray:
@@ -112,16 +131,18 @@ def _rewards(call, D) -> np.ndarray:
 
 @suite.test("reward: equals −log(1 − D)", 2)
 def r_values(call, ctx: Context) -> Verdict:
+    D_MID = _d_mid(ctx)
     got = _rewards(call, D_MID)
     want = ctx.ref.reward(D_MID)
     if _close(got, want):
-        return Verdict(2, "Your rewards match −log(1 − D): about 0.11 at D = 0.1 and 3.0 at "
-                          "D = 0.95.")
+        return Verdict(2, "Your rewards match −log(1 − D): near 0 for scores near 0, growing "
+                          "without bound as D approaches 1.")
     with np.errstate(divide="ignore"):
         guesses = [
-            (np.log(D_MID), "log D. That grows with D too, but it is negative everywhere and "
-                            "heads to −∞ as D → 0, so samples D rejects outright are punished "
-                            "without bound. GAIL's reward is −log(1 − D), which is always ≥ 0"),
+            (np.log(D_MID), "log D. That grows with D too, but it is negative everywhere: in a "
+                            "task whose episodes can end, every step costs, so the policy learns "
+                            "to end them early (see the adversarial rounds). GAIL's reward is "
+                            "−log(1 − D), which is always ≥ 0"),
             (-np.log(D_MID), "−log D, which *falls* as D rises: the policy would be paid for "
                              "looking unlike the expert. Use −log(1 − D)"),
             (np.log(1 - D_MID), "log(1 − D): the sign is missing, so the reward falls as D "
@@ -133,8 +154,8 @@ def r_values(call, ctx: Context) -> Verdict:
         if _close(got, value):
             raise Wrong(f"Your reward is {why}.")
     i = int(np.argmax(np.abs(got - want)))
-    raise Wrong(f"At D = {fmt(D_MID[i])} your reward is {fmt(got[i])}; −log(1 − D) is "
-                f"{fmt(want[i])}.")
+    raise Wrong(f"At D = {fmt(D_MID[i], 2)} your reward is off by {fmt(abs(got[i] - want[i]), 2)} "
+                f"from −log(1 − D).")
 
 
 @suite.test("reward: finite at D = 0 and at D = 1", 2)
@@ -169,7 +190,7 @@ def r_finite(call, ctx: Context) -> Verdict:
 
 @suite.test("reward: grows as D grows", 1)
 def r_monotone(call, ctx: Context) -> Verdict:
-    D = np.linspace(0.0, 0.99, 12)
+    D = ctx.inputs("monotone", lambda rng: np.sort(rng.uniform(0.0, 0.99, 12)))
     with np.errstate(all="ignore"):
         got = _rewards(call, D)
     if np.all(np.isfinite(got)) and np.all(np.diff(got) > 0):
@@ -182,74 +203,162 @@ def r_monotone(call, ctx: Context) -> Verdict:
     if np.all(np.diff(got) < 0):
         raise Wrong("Your reward falls as D rises, so the policy would learn to look *less* like "
                     "the expert.")
-    raise Wrong("Your reward does not rise steadily with D on [0, 0.99] (or is not finite "
-                "there).")
+    raise Wrong("Your reward does not rise steadily with D on [0, 0.99].")
 
 
 # ---- integration: the adversarial game with the student's functions -------------------------
+# A platform: the state x starts near 0, an action a moves it (x' = x + a), and the episode
+# ends as soon as |x| > 1 (the agent stepped off) or after HORIZON steps. The expert steers
+# back to the middle (a = −x/2, a little noise) and so always lasts the whole episode; the
+# policy is a Gaussian a ~ N(k·x + c, σ²) that starts by drifting off in about three steps.
 
-MU_EXPERT = np.array([2.0, 1.0])
-MU_START = np.array([-1.5, -1.0])
-SIGMA = 0.5           # both the expert's and the policy's spread
-BATCH = 64
-ROUNDS = 30
-D_STEPS, D_RIDGE = 4, 0.05
-PG_LR = 0.8
+HORIZON = 20
+EPISODES = 12          # policy episodes per round (the expert's demonstrations: 64)
+EXPERT_GAIN, EXPERT_NOISE = -0.5, 0.05
+POLICY_NOISE = 0.1
+START = (0.0, 0.3)     # the policy's (k, c): drifts right, off the platform
+ROUNDS = 40
+D_STEPS, D_RIDGE, D_MAX_STEP = 6, 1e-2, 5.0
+PG_LR, PG_MAX_STEP = 0.03, 0.1
+#: the policy must end within this fraction of its starting distance to the expert's (k, c)
+CLOSE_FRACTION = 0.5
+#: ... and last this share of the horizon, averaged over the last five rounds
+SURVIVE_FRACTION = 0.9
 
 
-def _train_d(w, b, ze, zp):
-    """Logistic regression, expert = 1 and policy = 0 (the parent's D): a few Newton steps
-    from the previous round's weights, with a small ridge so separable batches stay finite."""
+EXPERT_SCORED = 32     # expert pairs scored each round (for the accuracy curve)
+
+
+def features(x: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """What the discriminator sees of a (state, action) pair: z = (x, a, x², x·a, a²), to six
+    decimals (plenty, and short to send)."""
+    return np.round(np.stack([x, a, x * x, x * a, a * a], axis=1), 6)
+
+
+def episodes(rng: np.random.Generator, n: int, k: float, c: float, noise: float):
+    """n episodes at once; returns the visited (x, a) pairs, flat, and each episode's length."""
+    x = rng.uniform(-0.2, 0.2, n)
+    alive = np.ones(n, bool)
+    xs, as_, who = [], [], []
+    for _ in range(HORIZON):
+        a = k * x + c + rng.normal(0.0, noise, n)
+        idx = np.flatnonzero(alive)
+        xs.append(x[idx]), as_.append(a[idx]), who.append(idx)
+        x = x + a
+        alive &= np.abs(x) <= 1.0
+        if not alive.any():
+            break
+    who = np.concatenate(who)
+    order = np.argsort(who, kind="stable")  # episode by episode, in time order
+    return (np.concatenate(xs)[order], np.concatenate(as_)[order],
+            np.bincount(who, minlength=n))
+
+
+def _train_d(theta, ze, zp):
+    """Logistic regression, expert = 1 and policy = 0 (the parent's D): a few damped Newton
+    steps from the previous round's weights, with a small ridge so it stays finite."""
     X = np.hstack([np.vstack([ze, zp]), np.ones((len(ze) + len(zp), 1))])
     y = np.r_[np.ones(len(ze)), np.zeros(len(zp))]
-    theta = np.r_[w, b]
     ridge = D_RIDGE * np.diag([1.0] * (X.shape[1] - 1) + [0.0])
     for _ in range(D_STEPS):
         p = _sigmoid(X @ theta)
         grad = X.T @ (p - y) / len(X) + ridge @ theta
         hess = (X * (p * (1 - p))[:, None]).T @ X / len(X) + ridge + 1e-9 * np.eye(len(theta))
-        theta = theta - np.linalg.solve(hess, grad)
-    return theta[:-1], float(theta[-1])
+        step = np.linalg.solve(hess, grad)
+        norm = float(np.linalg.norm(step))
+        theta = theta - (step * D_MAX_STEP / norm if norm > D_MAX_STEP else step)
+    return theta
 
 
-@suite.test("adversarial rounds: your reward pulls the policy onto the expert", 1)
-def adversarial(call, ctx: Context) -> Verdict:
-    rng = np.random.default_rng(5)
-    mu, w, b = MU_START.copy(), np.zeros(2), 0.0
-    hist = {"accuracy": [], "reward": [], "distance": [float(np.linalg.norm(mu - MU_EXPERT))]}
-    ctx.outcome = {"kind": "gail", "rounds": [], **hist}
-    problem = None
+def _returns(rewards: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Reward-to-go of every step, episode by episode (raw: no discount, no normalisation)."""
+    out = np.empty_like(rewards)
+    i = 0
+    for n in lengths:
+        out[i:i + n] = np.cumsum(rewards[i:i + n][::-1])[::-1]
+        i += n
+    return out
+
+
+def play(call, ctx: Context) -> dict:
+    """The whole game (cached: the result feeds the plot and the verdict)."""
+    if "game" in ctx.cache:
+        return ctx.cache["game"]
+    rng = ctx.rng("game")
+    xe, ae, _ = episodes(rng, 64, EXPERT_GAIN, 0.0, EXPERT_NOISE)
+    expert_z = features(xe, ae)
+    k, c = START
+    theta = np.zeros(expert_z.shape[1] + 1)
+    hist = {"accuracy": [], "reward": [], "steps": [],
+            "distance": [float(np.hypot(k - EXPERT_GAIN, c))]}
+    game = {"hist": hist, "problem": None, "start": hist["distance"][0]}
+    ctx.cache["game"] = game
     for r in range(ROUNDS):
-        ze = rng.normal(MU_EXPERT, SIGMA, (BATCH, 2))
-        zp = rng.normal(mu, SIGMA, (BATCH, 2))
-        w, b = _train_d(w, b, ze, zp)
-        scores = _scores(call, np.vstack([ze, zp]), w, b).reshape(-1)
-        if scores.shape != (2 * BATCH,) or not np.all(np.isfinite(scores)):
-            problem = "your discriminator's scores were not one finite number per sample"
+        xp, ap, lengths = episodes(rng, EPISODES, k, c, POLICY_NOISE)
+        zp = features(xp, ap)
+        ze = expert_z[rng.choice(len(expert_z), len(zp))]
+        theta = _train_d(theta, ze, zp)
+        w, b = theta[:-1], float(theta[-1])
+        shown = ze[:EXPERT_SCORED]
+        scores = _scores(call, np.vstack([shown, zp]), w, b).reshape(-1)
+        if scores.shape != (len(shown) + len(zp),) or not np.all(np.isfinite(scores)):
+            game["problem"] = "your discriminator's scores were not one finite number per sample"
             break
-        De, Dp = scores[:BATCH], scores[BATCH:]
-        rewards = as_array(call("reward", Dp), "reward").reshape(-1)
-        if rewards.shape != (BATCH,) or not np.all(np.isfinite(rewards)):
-            problem = "your reward was not one finite number per policy sample"
+        De, Dp = scores[:len(shown)], scores[len(shown):]
+        with np.errstate(all="ignore"):
+            rewards = as_array(call("reward", Dp), "reward").reshape(-1)
+        if rewards.shape != (len(zp),) or not np.all(np.isfinite(rewards)):
+            bad = "" if rewards.shape != (len(zp),) else (
+                f" (at D = {fmt(float(Dp[~np.isfinite(rewards)][0]), 3)})")
+            game["problem"] = (f"your reward was not one finite number per policy sample{bad}; "
+                               f"a single inf or NaN makes the policy-gradient step NaN")
             break
-        # REINFORCE with a baseline on the mean of a Gaussian policy (σ fixed), normalised
-        adv = (rewards - rewards.mean()) / (rewards.std() + 1e-8)
-        mu = mu + PG_LR * (adv[:, None] * (zp - mu)).mean(0)
+        # REINFORCE with the raw reward-to-go and a mean baseline; the step's length is capped
+        G = _returns(rewards, lengths)
+        adv = G - G.mean()
+        score = (ap - (k * xp + c)) / POLICY_NOISE ** 2
+        grad = np.array([(score * xp * adv).mean(), (score * adv).mean()])
+        step = PG_LR * grad
+        norm = float(np.linalg.norm(step))
+        if norm > PG_MAX_STEP:
+            step *= PG_MAX_STEP / norm
+        k, c = k + float(step[0]), c + float(step[1])
         hist["accuracy"].append(float(0.5 * (De > 0.5).mean() + 0.5 * (Dp < 0.5).mean()))
         hist["reward"].append(float(rewards.mean()))
-        hist["distance"].append(float(np.linalg.norm(mu - MU_EXPERT)))
-        ctx.outcome = {"kind": "gail", "rounds": list(range(1, r + 2)),
-                       **{k: [round(v, 4) for v in vals] for k, vals in hist.items()}}
-    start, dist = hist["distance"][0], hist["distance"]
-    if problem:
-        raise Wrong(f"The game stopped in round {len(hist['reward']) + 1}: {problem}.")
-    late = float(np.mean(dist[-5:]))
-    story = (f"Over {ROUNDS} rounds the policy's distance to the expert went from "
-             f"{fmt(start, 3)} to {fmt(late, 3)} (average of the last five rounds), and its "
-             f"mean reward from {fmt(hist['reward'][0], 3)} to "
-             f"{fmt(float(np.mean(hist['reward'][-5:])), 3)}.")
-    if late <= 0.25 * start:
-        return Verdict(1, story + " Fooling the discriminator was all the policy was paid for, "
-                                  "and it was enough to imitate.")
-    raise Wrong(story + " The policy should close most of the gap; with a reward that falls as D "
-                        "rises (or a discriminator that calls the expert 0) it runs away instead.")
+        hist["steps"].append(float(lengths.mean()))
+        hist["distance"].append(float(np.hypot(k - EXPERT_GAIN, c)))
+    ctx.outcome = {"kind": "gail", "rounds": list(range(1, len(hist["reward"]) + 1)),
+                   "horizon": HORIZON,
+                   **{key: [round(v, 4) for v in vals] for key, vals in hist.items()}}
+    return game
+
+
+@suite.test("adversarial rounds: your reward teaches the policy to stay and imitate", 1)
+def adversarial(call, ctx: Context) -> Verdict:
+    game = play(call, ctx)
+    hist, start = game["hist"], game["start"]
+    if game["problem"]:
+        raise Wrong(f"The game stopped in round {len(hist['reward']) + 1}: {game['problem']}.")
+    late = float(np.mean(hist["distance"][-5:]))
+    steps = float(np.mean(hist["steps"][-5:]))
+    reward = float(np.mean(hist["reward"][-5:]))
+    story = (f"Over {ROUNDS} rounds the policy's distance to the expert's behaviour went from "
+             f"{fmt(start, 2)} to {fmt(late, 2)}, its episodes lasted {fmt(steps, 2)} of "
+             f"{HORIZON} steps and its mean reward per step was {fmt(reward, 2)} (last five "
+             f"rounds).")
+    survived = steps >= SURVIVE_FRACTION * HORIZON
+    if late <= CLOSE_FRACTION * start and survived:
+        return Verdict(1, story + " Every step survived earned a positive reward, so staying on "
+                                  "the platform paid, and fooling the discriminator taught the "
+                                  "policy the expert's steering.")
+    if not survived and reward < 0:
+        raise Wrong(story + " Every step cost the policy reward (your rewards are negative), so "
+                            "the quickest way to a better return was to end the episode: it "
+                            "learned to step off the platform. That is the termination bias of "
+                            "a reward like log D, which is below 0 for every D < 1. GAIL's "
+                            "−log(1 − D) is never negative, so surviving is never punished.")
+    if not survived:
+        raise Wrong(story + " The policy still ends its episodes early: the reward should pay "
+                            "more, the more expert-like a step looks, and never be negative.")
+    raise Wrong(story + " The policy stays on the platform but does not steer like the expert: "
+                        "check that the reward rises with D and that D calls the expert 1.")

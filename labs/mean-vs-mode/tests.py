@@ -23,14 +23,19 @@ ROCK = 0.25           # steering within ±ROCK of straight ahead hits the rock
 MODES = np.array([-SWERVE, SWERVE])
 
 
-def demos(n_left: int, n_right: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
+def demos(n_left: int, n_right: int, rng: np.random.Generator) -> np.ndarray:
     a = np.concatenate([rng.normal(-SWERVE, SPREAD, n_left), rng.normal(SWERVE, SPREAD, n_right)])
     return rng.permutation(a)
 
 
-BALANCED = demos(20, 20, seed=3)
-LOPSIDED = demos(10, 30, seed=4)
+def balanced(ctx: Context) -> np.ndarray:
+    """This submission's demos, as many left as right swerves (drawn afresh per submission)."""
+    return ctx.inputs("balanced", lambda rng: demos(20, 20, rng))
+
+
+def lopsided(ctx: Context) -> np.ndarray:
+    """This submission's demos, three right swerves for every left one."""
+    return ctx.inputs("lopsided", lambda rng: demos(10, 30, rng))
 
 
 def _mean_misconception(got: float, actions: np.ndarray) -> str | None:
@@ -74,12 +79,12 @@ def _check_mean(call, ctx: Context, actions: np.ndarray, what: str, points: floa
 
 @suite.test("mean_action: two equally common swerves", 2)
 def mean_balanced(call, ctx: Context) -> Verdict:
-    return _check_mean(call, ctx, BALANCED, "a set with as many left as right swerves", 2)
+    return _check_mean(call, ctx, balanced(ctx), "a set with as many left as right swerves", 2)
 
 
 @suite.test("mean_action: one swerve three times as common", 2)
 def mean_lopsided(call, ctx: Context) -> Verdict:
-    return _check_mean(call, ctx, LOPSIDED, "a set with three right swerves for every left one",
+    return _check_mean(call, ctx, lopsided(ctx), "a set with three right swerves for every left one",
                        2)
 
 
@@ -101,16 +106,23 @@ def _miss_misconception(got: float, action: float, actions: np.ndarray) -> str:
     return "look for the smallest |demo − action| over all demos."
 
 
-MISS_CASES = [                       # (description, action)
-    ("an action that someone demonstrated", float(BALANCED[5])),
-    ("straight ahead (0.0)", 0.0),
-    ("a swerve wider than anyone's (1.5)", 1.5),
-]
+def miss_cases(ctx: Context) -> list[tuple[str, float]]:
+    """(description, action): a demonstrated action, one near straight ahead, one wider than
+    anyone swerved -- drawn for this submission."""
+    demos_ = balanced(ctx)
+
+    def make(rng):
+        return [("an action that someone demonstrated", float(demos_[rng.integers(len(demos_))])),
+                ("an action near straight ahead", float(np.round(rng.uniform(-0.1, 0.1), 3))),
+                ("a swerve wider than anyone's", float(np.round(rng.uniform(1.2, 1.8), 3)))]
+    return ctx.inputs("miss", make)
 
 
 @suite.test("miss_distance: distance to the nearest demo", 2)
 def miss(call, ctx: Context) -> Verdict:
     right, notes = 0, []
+    BALANCED = balanced(ctx)
+    MISS_CASES = miss_cases(ctx)
     for what, action in MISS_CASES:
         got = as_float(call("miss_distance", action, BALANCED), "miss_distance")
         want = ctx.ref.miss_distance(action, BALANCED)
@@ -127,11 +139,19 @@ def miss(call, ctx: Context) -> Verdict:
                        n[0].upper() + n[1:] for n in notes))
 
 
-NEAREST_CASES = [                    # (description, action, modes)
-    ("an action just left of straight ahead", -0.05, MODES),
-    ("an action a little short of the right swerve", 0.45, MODES),
-    ("three modes", 0.5, np.array([-0.9, 0.2, 0.95])),
-]
+def nearest_cases(ctx: Context) -> list[tuple[str, float, np.ndarray]]:
+    """(description, action, modes), drawn for this submission."""
+    def make(rng):
+        three = np.round(np.sort(np.r_[rng.uniform(-1.0, -0.7), rng.uniform(0.1, 0.3),
+                                       rng.uniform(0.8, 1.0)]), 3)
+        # an action closer to the middle mode than to the right one
+        between = float(np.round(three[1] + rng.uniform(0.15, 0.4) * (three[2] - three[1]), 3))
+        return [("an action just left of straight ahead",
+                 float(np.round(rng.uniform(-0.09, -0.02), 3)), MODES),
+                ("an action a little short of the right swerve",
+                 float(np.round(rng.uniform(0.35, 0.5), 3)), MODES),
+                ("three modes", between, three)]
+    return ctx.inputs("nearest", make)
 
 
 def _mode_misconception(got: float, action: float, modes: np.ndarray) -> str:
@@ -152,6 +172,7 @@ def _mode_misconception(got: float, action: float, modes: np.ndarray) -> str:
 @suite.test("nearest_mode: commit to the closest mode", 2)
 def nearest(call, ctx: Context) -> Verdict:
     right, notes = 0, []
+    NEAREST_CASES = nearest_cases(ctx)
     for what, action, modes in NEAREST_CASES:
         got = as_float(call("nearest_mode", action, modes), "nearest_mode")
         want = ctx.ref.nearest_mode(action, modes)
@@ -169,6 +190,7 @@ def nearest(call, ctx: Context) -> Verdict:
 
 @suite.test("the averaging trap, measured with your functions", 2)
 def trap(call, ctx: Context) -> Verdict:
+    BALANCED = balanced(ctx)
     mean = _student_mean(call, ctx, BALANCED)
     mean_miss = as_float(call("miss_distance", mean, BALANCED), "miss_distance")
     sample = float(BALANCED[0] + 0.03)          # one draw a multimodal policy might make
@@ -179,7 +201,6 @@ def trap(call, ctx: Context) -> Verdict:
         "demos": [round(float(a), 4) for a in BALANCED],
         "modes": MODES.tolist(), "rock": ROCK,
         "mean": mean, "mean_miss": mean_miss, "mode": mode, "mode_miss": mode_miss,
-        "expected_mean": ctx.ref.mean_action(BALANCED),
     }
     r = ctx.ref
     want_mean_miss = r.miss_distance(r.mean_action(BALANCED), BALANCED)

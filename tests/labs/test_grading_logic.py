@@ -7,8 +7,16 @@ import json
 
 import pytest
 
-from server.labs.driver import grade
+from server.labs import driver
 from tests.labs.conftest import source
+
+SEED = 7
+
+
+def grade(lab, code, runner, **kw):
+    """The driver's grade with a fixed hidden-input seed, so every test here is reproducible."""
+    kw.setdefault("seed", SEED)
+    return driver.grade(lab, code, runner, **kw)
 
 LAB_IDS = ["dagger-aggregate", "mean-vs-mode", "gail-reward"]
 
@@ -97,7 +105,7 @@ def test_median_instead_of_mean_gets_partial_credit(labs, fake):
     assert 0 < result.score < result.max_score
     wrong = failing(result)
     lopsided = wrong["mean_action: one swerve three times as common"]
-    assert "is the median" in lopsided and "0.2941" in lopsided
+    assert "is the median" in lopsided and "regressor outputs" in lopsided
 
 
 def test_signed_distance_and_mode_index_are_named(labs, fake):
@@ -140,30 +148,85 @@ def test_log_d_reward_gets_partial_credit(labs, fake):
     assert "log D" in failing(result)["reward: finite at D = 0 and at D = 1"]
 
 
+GAIL_ROUNDS = "adversarial rounds: your reward teaches the policy to stay and imitate"
+CORRECT_D = ("import numpy as np\n"
+             "def discriminator(z, w, b):\n"
+             "    return 1 / (1 + np.exp(-np.clip(np.asarray(z) @ w + b, -500, 500)))\n")
+GAIL_WRONG = {
+    "starter": None,
+    "log D": CORRECT_D + "def reward(D):\n    return np.log(np.clip(D, 1e-6, 1))\n",
+    "unclipped": CORRECT_D + "def reward(D):\n    return -np.log(1 - D)\n",
+    "flipped D": CORRECT_D.replace("np.exp(-np.clip", "np.exp(np.clip")
+    + "def reward(D):\n    return -np.log1p(-np.clip(D, 0, 1 - 1e-6))\n",
+}
+
+
+@pytest.mark.parametrize("wrong", list(GAIL_WRONG))
+def test_gail_wrong_answers_never_score_like_the_reference(labs, fake, wrong):
+    lab = labs.get("gail-reward")
+    code = GAIL_WRONG[wrong] or lab.starter_code
+    for seed in (1, 2):
+        ref = grade(lab, source("gail-reward", "reference.py"), fake, seed=seed)
+        got = grade(lab, code, fake, seed=seed)
+        assert got.score < ref.score == ref.max_score, (wrong, seed, failing(got))
+
+
+def test_gail_log_d_with_a_correct_discriminator_loses_the_adversarial_rounds(labs, fake):
+    """Kostrikov et al. 2019's termination bias: a reward below 0 at every step teaches the
+    policy to end its episodes, however well the discriminator works."""
+    lab = labs.get("gail-reward")
+    for seed in (1, 2, 3):
+        result = grade(lab, GAIL_WRONG["log D"], fake, seed=seed)
+        wrong = failing(result)
+        assert "discriminator: the logistic of z·w + b" not in wrong
+        assert GAIL_ROUNDS in wrong and "step off the platform" in wrong[GAIL_ROUNDS]
+        assert "termination bias" in wrong[GAIL_ROUNDS]
+
+
+def test_gail_starter_raw_logits_lose_the_adversarial_rounds(labs, fake):
+    lab = labs.get("gail-reward")
+    wrong = failing(grade(lab, lab.starter_code, fake))
+    assert GAIL_ROUNDS in wrong and "negative" in wrong[GAIL_ROUNDS]
+
+
+def test_flipped_discriminator_is_named_and_the_policy_does_not_imitate(labs, fake):
+    code = _gail_variant("+ float(b)\n", "+ float(b)\n    logits = -logits\n")
+    wrong = failing(grade(labs.get("gail-reward"), code, fake))
+    assert "sign is flipped" in wrong["discriminator: the logistic of z·w + b"]
+    assert GAIL_ROUNDS in wrong
+
+
 def test_unclipped_reward_gets_partial_credit(labs, fake):
     code = _gail_variant("D = np.clip(np.asarray(D, dtype=float), 0.0, 1.0 - EPS)",
                          "D = np.asarray(D, dtype=float)")
     result = grade(labs.get("gail-reward"), code, fake)
     assert 0 < result.score < result.max_score
     wrong = failing(result)
-    assert list(wrong) == ["reward: finite at D = 0 and at D = 1"]
+    assert "reward: finite at D = 0 and at D = 1" in wrong
     assert "inf" in wrong["reward: finite at D = 0 and at D = 1"]
     assert "Clip" in wrong["reward: finite at D = 0 and at D = 1"]
 
 
-def test_flipped_discriminator_is_named_and_the_policy_runs_away(labs, fake):
-    code = _gail_variant("+ float(b)\n", "+ float(b)\n    logits = -logits\n")
-    wrong = failing(grade(labs.get("gail-reward"), code, fake))
-    assert "sign is flipped" in wrong["discriminator: the logistic of z·w + b"]
-    assert "adversarial rounds: your reward pulls the policy onto the expert" in wrong
+def _late(o: dict, key: str) -> float:
+    return sum(o[key][-5:]) / 5
 
 
-def test_gail_outcome_has_per_round_accuracy_reward_distance(labs, fake):
-    o = grade(labs.get("gail-reward"), source("gail-reward", "reference.py"), fake).outcome
-    assert o["kind"] == "gail" and len(o["rounds"]) == 30
-    assert len(o["accuracy"]) == len(o["reward"]) == 30 and len(o["distance"]) == 31
-    assert o["accuracy"][0] > 0.9 and 0.3 < sum(o["accuracy"][-10:]) / 10 < 0.75
-    assert o["reward"][-1] > o["reward"][0]
+def test_gail_outcome_shows_what_each_reward_taught(labs, fake):
+    """The plot data a student sees: the reference's policy lasts the episodes and closes on
+    the expert; log D's walks off within a few steps; the starter's does neither."""
+    lab = labs.get("gail-reward")
+    ref = grade(lab, source("gail-reward", "reference.py"), fake).outcome
+    assert ref["kind"] == "gail" and len(ref["rounds"]) == 40 and ref["horizon"] == 20
+    assert len(ref["accuracy"]) == len(ref["reward"]) == len(ref["steps"]) == 40
+    assert len(ref["distance"]) == 41
+    assert ref["accuracy"][0] > 0.9 and _late(ref, "accuracy") < 0.85
+    assert _late(ref, "steps") >= 18 and _late(ref, "distance") < 0.5 * ref["distance"][0]
+    assert min(ref["reward"]) >= 0
+    log_d = grade(lab, GAIL_WRONG["log D"], fake).outcome
+    assert _late(log_d, "steps") < 6 and max(log_d["reward"]) < 0
+    assert _late(log_d, "distance") > 0.8 * log_d["distance"][0]
+    starter = grade(lab, lab.starter_code, fake).outcome
+    assert _late(starter, "steps") < 12 and _late(starter, "distance") > ref["distance"][0]
 
 
 # ---- the driver ----------------------------------------------------------------------------
