@@ -11,7 +11,7 @@ from datetime import datetime, timezone
 from typing import Any, Iterator
 
 from fastapi import Request
-from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
+from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
                         create_engine, event)
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
@@ -86,6 +86,9 @@ class Submission(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
     #: set when an instructor's regrade re-scored this submission
     regraded_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    #: the secret seed the hidden inputs were drawn from (None: not kept, e.g. older rows);
+    #: a regrade grades with the same seed, so only a change of the tests changes a score
+    grading_seed: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
 
     __table_args__ = (Index("ix_submissions_lab_student", "lab_id", "student_id"),)
 

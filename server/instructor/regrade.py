@@ -102,9 +102,12 @@ class Regrades:
             if sub is None:
                 return
             code, student_id, old_score = sub.code, sub.student_id, sub.score
-            created = sub.created_at
+            created, seed = sub.created_at, sub.grading_seed
         try:
-            result = grade(lab, code, grader, submission_id=sub_id, student_id=student_id)
+            # the stored seed redraws the same hidden inputs; without one (not kept) the
+            # inputs are fresh, and code with partial credit may score a little differently
+            result = grade(lab, code, grader, submission_id=sub_id, student_id=student_id,
+                           seed=seed)
         except Exception as e:  # noqa: BLE001 - e.g. the sandbox went away: keep the old score
             job.failed += 1
             log.warning("regrade of submission %s failed: %s", sub_id, e)

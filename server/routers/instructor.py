@@ -166,6 +166,8 @@ class LabInfo(BaseModel):
 
 
 class Roster(BaseModel):
+    join_code: str | None
+    """the class join code (class mode), else None"""
     chapters: list[ChapterInfo]
     labs: list[LabInfo]
     students: list[StudentProgress]
@@ -176,10 +178,11 @@ def _labs() -> list[dict]:
 
 
 @router.get("/students", response_model=Roster)
-def students(db: Session = Depends(get_db)) -> dict:
+def students(request: Request, db: Session = Depends(get_db)) -> dict:
     """Every student with progress: chapters opened, runs per sim, quizzes (the first
     attempt's choice), and per lab the number of submissions and the best score."""
-    return {"chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
+    return {"join_code": request.app.state.join_code,
+            "chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
                           "quiz": c.quiz} for c in content.chapters()],
             "labs": _labs(), "students": class_progress(db)}
 

@@ -76,7 +76,7 @@ async function start() {
   fillFilters();
   loadSubmissions();
   loadLive();
-  loadJoin();
+  renderJoin();
   state.timers.push(setInterval(() => loadLive().catch(() => {}), LIVE_EVERY_MS));
   state.timers.push(setInterval(() => loadRoster().catch(() => {}), ROSTER_EVERY_MS));
   state.timers.push(setInterval(() => loadQuizzes().catch(() => {}), ROSTER_EVERY_MS * 2));
@@ -111,7 +111,7 @@ function chapterCell(ch, s, labs) {
   else if (tried) cls += " c-part";
   else if (opened) cls += " c-open";
   const label = `Chapter ${ch.id}, ${opened ? "opened" : "not opened"}${parts.length ? ": " + parts.join("; ") : ""}`;
-  return { cls, label, text: todo ? `${done}/${todo}` : (opened ? "·" : "") };
+  return { cls, label, text: todo && (opened || tried) ? `${done}/${todo}` : (opened ? "·" : "") };
 }
 
 function renderMatrix() {
@@ -364,13 +364,13 @@ async function loadSubmissions() {
 }
 
 function showSubmission(s) {
-  $("subs-detail").replaceChildren(
+  $("subs-detail").replaceChildren(...[
     h("h3", {}, [h("span", {}, s.student_name), h("span", { class: "ins-note" }, ` · ${s.lab_id} · ${s.status} · ${fmt(s.score)} of ${fmt(s.max_score)}`)]),
     s.message ? h("p", { class: "ins-note" }, s.message) : null,
     h("ul", { class: "tests" }, s.tests.map((t) => h("li", { class: t.score >= t.max_score ? "pass" : "fail" }, [
       h("span", { class: "t-name" }, `${t.name} — ${fmt(t.score)}/${fmt(t.max_score)}`),
       h("span", { class: "t-out" }, t.output)]))),
-    h("pre", { class: "code" }, h("code", {}, s.code)));
+    h("pre", { class: "code" }, h("code", {}, s.code))].filter(Boolean));
 }
 
 // ---- gradebook and join code ------------------------------------------------------------------
@@ -390,14 +390,12 @@ async function download(format, name) {
   }
 }
 
-async function loadJoin() {
-  try {
-    const j = await api("/api/instructor/join-code");
-    $("ins-join").replaceChildren(h("p", {}, ["Class join code: ", h("strong", { class: "code-inline" }, j.join_code),
-      " · students open ", h("code", {}, `${location.origin}${j.join_link}`)]));
-  } catch (e) {
-    if (e.status === 404) $("ins-join").replaceChildren(h("p", { class: "ins-note" }, "Self-study mode: anyone may register (start the server with --class-mode for a join code)."));
-  }
+function renderJoin() {
+  const code = state.roster.join_code;
+  $("ins-join").replaceChildren(code
+    ? h("p", {}, ["Class join code: ", h("strong", { class: "code-inline" }, code),
+                  " · students open ", h("code", {}, `${location.origin}/?join=${code}`)])
+    : h("p", { class: "ins-note" }, "Self-study mode: anyone may register (start the server with --class-mode for a join code)."));
 }
 
 function fmt(x) {

@@ -13,9 +13,9 @@ from server.labs.registry import registry
 from tests.labs.conftest import source
 
 REF = source("mean-vs-mode", "reference.py")
-# right on every case the lab checks today, wrong for wide left swerves (action < -1)
+# right on every case the lab checks today, wrong for very wide left swerves (action < -5)
 WRONG_FAR_LEFT = REF.replace("def miss_distance(action, actions):",
-                             "def miss_distance(action, actions):\n    if action < -1:\n        return 0.0")
+                             "def miss_distance(action, actions):\n    if action < -5:\n        return 0.0")
 # returns the median where the mean is asked for
 MEDIAN = REF.replace("return float(np.mean(np.asarray(actions, dtype=float)))",
                      "return float(np.median(np.asarray(actions, dtype=float)))")
@@ -66,6 +66,14 @@ def test_students_cannot_read_each_others_data(client, join):
     assert client.get("/api/labs/mean-vs-mode/submissions", headers=bob["headers"]).json() == []
     assert client.get("/api/me", headers=bob["headers"]).json()["progress"]["labs"] == {}
     assert client.get("/api/submissions/nope", headers=bob["headers"]).status_code == 404
+
+
+@pytest.fixture(autouse=True)
+def fixed_inputs(monkeypatch):
+    """The hidden tests draw their inputs from a secret seed per grading; here it is one fixed
+    seed, so a regrade sees the inputs the first grading saw (as a stored seed gives)."""
+    from server.labs import driver
+    monkeypatch.setattr(driver.secrets, "randbits", lambda bits: 1234567)
 
 
 @pytest.fixture
@@ -208,8 +216,8 @@ def test_regrade_after_a_changed_hidden_test_changes_exactly_the_affected_scores
     def stricter(call, ctx):                   # a new case: a wide swerve to the left
         import numpy as np
         actions = np.array([-0.6, 0.6])
-        got = float(call("miss_distance", -1.5, actions))
-        if abs(got - 0.9) > 1e-6:
+        got = float(call("miss_distance", -9.0, actions))
+        if abs(got - 8.4) > 1e-6:
             return Verdict(0, "wrong on a wide left swerve")
         return miss.fn(call, ctx)
 
@@ -263,3 +271,27 @@ def test_live_panel_reads_the_open_sessions(client, join, instructor):
     (student,) = live["students"]
     assert student["name"] == "Ada" and {s["sim"] for s in student["sessions"]} == {"road", "bench"}
     assert 4 <= next(s["since"] for s in student["sessions"] if s["sim"] == "road") <= 60
+
+
+def test_a_stored_seed_makes_every_regrade_draw_the_same_inputs(client, join, instructor, monkeypatch):
+    from itertools import count
+
+    from server.db import Submission
+    from server.labs import driver
+    seeds = count(1)
+    monkeypatch.setattr(driver.secrets, "randbits", lambda bits: next(seeds))   # fresh each time
+    starter = source("mean-vs-mode", "starter.py")       # partial credit that depends on the inputs
+    ids = [submit(client, join(client, f"S{i}"), starter)["id"] for i in range(6)]
+    with client.app.state.db.session() as s:
+        for n, sub_id in enumerate(ids):
+            s.get(Submission, sub_id).grading_seed = 1000 + n
+        s.commit()
+    start = lambda: client.post("/api/instructor/labs/mean-vs-mode/regrade", headers=instructor).json()["id"]  # noqa: E731
+    first = wait_for(client, instructor, start())
+    with client.app.state.db.session() as s:
+        after_first = {i: s.get(Submission, i).score for i in ids}
+    second = wait_for(client, instructor, start())
+    assert first["total"] == second["total"] == 6
+    assert second["changed"] == 0
+    with client.app.state.db.session() as s:
+        assert {i: s.get(Submission, i).score for i in ids} == after_first
