@@ -160,15 +160,55 @@ def test_answering_the_quiz_shows_the_explanation_and_survives_a_reload(page, li
 
 
 def test_chapter_pages_fit_a_phone_screen(browser, live_server):
+    """At 390 px no chapter scrolls sideways, and the prose tables become cards that fit
+    (a wide formula may scroll inside its own box, never the page)."""
     context = browser.new_context(viewport={"width": 390, "height": 844}, device_scale_factor=2)
     pg = context.new_page()
     try:
-        for chapter_id in (0, 3, 7, 9):
+        for chapter_id in range(10):
             pg.goto(f"{live_server}/chapters/{chapter_id}")
             _settled(pg)
             width = pg.evaluate("document.documentElement.scrollWidth")
             assert width <= 390, f"chapter {chapter_id} scrolls sideways ({width}px)"
+            tables = pg.evaluate("""() => [...document.querySelectorAll('.prose .table-wrap')]
+                .map(w => [w.scrollWidth, w.clientWidth])""")
+            for scroll_w, client_w in tables:
+                assert scroll_w <= client_w + 1, f"chapter {chapter_id}: a table needs scrolling"
         pg.goto(live_server + "/")
         assert pg.evaluate("document.documentElement.scrollWidth") <= 390
     finally:
         context.close()
+
+
+def test_formulas_are_laid_out_as_mathematics(page, live_server):
+    """MathML is rendered by the browser itself (no script, no CDN): a fraction's numerator
+    sits above its denominator, and every formula has a size."""
+    page.goto(f"{live_server}/chapters/7")
+    _settled(page)
+    boxes = page.evaluate("""() => [...document.querySelectorAll('math')].map(m => {
+        const r = m.getBoundingClientRect(); return [r.width, r.height]; })""")
+    assert len(boxes) >= 3  # forward process, loss, one DDPM step
+    assert all(w > 20 and h > 10 for w, h in boxes), boxes
+    num_bottom, den_top = page.evaluate("""() => {
+        const f = document.querySelector('math mfrac');
+        return [f.children[0].getBoundingClientRect().bottom, f.children[1].getBoundingClientRect().top]; }""")
+    assert num_bottom <= den_top + 1, "the fraction is not laid out: is MathML supported?"
+
+
+@pytest.mark.parametrize("chapter_id", [c.id for c in content.chapters() if c.sims])
+def test_every_control_the_prose_names_is_on_the_widget(page, live_server, chapter_id):
+    """What a student reads ("press Run 200 episodes") is what the widget shows."""
+    from tests.test_content import PENDING_CONTROLS, _norm, named_controls
+
+    sim_id = content.chapter(chapter_id).sims[0]
+    page.goto(f"{live_server}/chapters/{chapter_id}")
+    page.wait_for_function(
+        f"() => {{ const b = document.querySelector('.sim-widget[data-sim={sim_id}] "
+        "button[data-action=run]'); return b && !b.disabled; }", timeout=READY_TIMEOUT_MS)
+    texts = page.locator(f'.sim-widget[data-sim="{sim_id}"]').evaluate(
+        """w => [...w.querySelectorAll('button, label, .control-label span, .segmented span')]
+               .map(e => e.textContent.trim())""")
+    shown = {_norm(t) for t in texts}
+    missing = [(hook, text) for hook, text in named_controls(content.chapter_html(chapter_id))
+               if _norm(text) not in shown and (sim_id, hook) not in PENDING_CONTROLS]
+    assert not missing, f"the prose names controls the {sim_id} widget does not show: {missing}"
