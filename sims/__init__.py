@@ -1,21 +1,43 @@
-"""The chapter simulations. ``registry()`` maps sim id → Sim class (imported lazily)."""
+"""The chapter simulations. ``SIMS`` maps sim id → "module:Class", found by reading the
+modules of this package: a ``class X(Sim)`` with ``id = "..."`` and ``chapter = N`` is a sim,
+so adding one is adding its file (docs/SIM_GUIDE.md). ``load`` imports one lazily."""
 from __future__ import annotations
 
+import ast
 import importlib
 from functools import cache
+from pathlib import Path
 
 from .base import Sim
 
-#: sim id → "module:Class". One line per sim; the order is the chapters' order.
-SIMS: dict[str, str] = {
-    "road": "sims.road:RoadSim",
-    "bounds": "sims.bounds:BoundsSim",
-    "rock": "sims.rock:RockSim",
-    "wind": "sims.wind:WindSim",
-    "gail": "sims.gail:GailSim",
-    "denoise": "sims.denoise:DenoiseSim",
-    "bench": "sims.bench:BenchSim",
-}
+_HERE = Path(__file__).parent
+
+
+def _declared(path: Path) -> list[tuple[int, str, str]]:
+    """(chapter, id, Class) of each Sim subclass declared in one module, read without
+    importing it."""
+    out = []
+    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+        if not (isinstance(node, ast.ClassDef)
+                and any(isinstance(b, ast.Name) and b.id == "Sim" for b in node.bases)):
+            continue
+        attrs = {t.id: stmt.value.value for stmt in node.body if isinstance(stmt, ast.Assign)
+                 and isinstance(stmt.value, ast.Constant)
+                 for t in stmt.targets if isinstance(t, ast.Name)}
+        if isinstance(attrs.get("id"), str) and isinstance(attrs.get("chapter"), int):
+            out.append((attrs["chapter"], attrs["id"], node.name))
+    return out
+
+
+def _discover() -> dict[str, str]:
+    found = sorted((chapter, sim_id, f"sims.{path.stem}:{cls}")
+                   for path in _HERE.glob("*.py") if not path.stem.startswith("_")
+                   for chapter, sim_id, cls in _declared(path))
+    return {sim_id: target for _, sim_id, target in found}
+
+
+#: sim id → "module:Class", in the chapters' order
+SIMS: dict[str, str] = _discover()
 
 
 @cache
