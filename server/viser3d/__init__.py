@@ -73,6 +73,12 @@ def start(app: Any, settings: Any) -> None:
                                       f"({type(e).__name__}: {e}).")
         return
     app.state.viser = hub
+    runtime = getattr(app.state, "runtime", None)
+    if runtime is not None and "wind" in runtime.sims and not getattr(app.state, "viser_tracks", False):
+        # the wind state has no trail: keep each episode's samples for a view opened later
+        runtime.add_observer("wind", lambda session: SceneObserver(app.state.viser)
+                             if app.state.viser is not None else None)
+        app.state.viser_tracks = True
 
 
 def stop(app: Any) -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .hub import Room, ViserHub, ViserUnavailable
+from .hub import MAX_HISTORY, Room, ViserHub, ViserUnavailable
 
 #: the path the 3-D pages live under (the proxy in proxy.py serves it)
 PREFIX = "/viser"
@@ -22,27 +22,48 @@ def _phase_name(phase: Any) -> str:
 
 
 class SceneObserver:
-    """Feeds one session's frames, params and phase to its room; closes the room with it."""
+    """Feeds one session's frames, params and phase to its room; closes the room with it.
 
-    def __init__(self, hub: ViserHub, room: Room):
+    Made without a room (for every wind session, by the factory ``start`` registers), it only
+    keeps the episode's (t, x, ghost) samples, so a 3-D view opened mid-episode can still draw
+    the tracks from the start; ``view3d`` then gives it its room."""
+
+    def __init__(self, hub: ViserHub, room: Room | None = None):
         self.hub = hub
+        self.room = room
+        self.history: list[tuple] = []
+
+    def attach(self, room: Room) -> None:
+        room.snap.history = list(self.history)
+        self.history = []
         self.room = room
 
     def on_reset(self, sim: Any) -> None:
+        if self.room is None:
+            self.history.clear()
+            return
         self.room.reset(sim.scene(), sim.state(), getattr(sim, "seed", None))
         self.room.set_params(sim.p)
 
     def on_frame(self, sim: Any, step: int, state: dict) -> None:
-        self.room.post(step, state)
+        if self.room is not None:
+            self.room.post(step, state)
+        elif "ghost" in state:
+            if len(self.history) >= MAX_HISTORY:
+                del self.history[: MAX_HISTORY // 2]
+            self.history.append((state["t"], state["x"], state["ghost"]))
 
     def on_params(self, params: dict) -> None:
-        self.room.set_params(params)
+        if self.room is not None:
+            self.room.set_params(params)
 
     def on_phase(self, phase: Any) -> None:
-        self.room.set_phase(_phase_name(phase))
+        if self.room is not None:
+            self.room.set_phase(_phase_name(phase))
 
     def on_close(self) -> None:
-        self.hub.close_room(self.room.key)
+        if self.room is not None:
+            self.hub.close_room(self.room.key)
 
 
 def view3d(hub: ViserHub | None, session: Any, reason_off: str | None = None) -> dict:
@@ -55,14 +76,18 @@ def view3d(hub: ViserHub | None, session: Any, reason_off: str | None = None) ->
     sim = session.sim
     if sim is None:
         raise ViserUnavailable("the simulation is still loading; ask again after ready")
-    observers = session.observers
-    for obs in observers:
-        if isinstance(obs, SceneObserver) and obs.hub is hub and not obs.room.closed:
-            return {"url": f"{PREFIX}/{obs.room.key}/"}
+    observer = next((obs for obs in session.observers
+                     if isinstance(obs, SceneObserver) and obs.hub is hub), None)
+    if observer is not None and observer.room is not None and not observer.room.closed:
+        return {"url": f"{PREFIX}/{observer.room.key}/"}
     room = hub.open_room(sim.id, sim.scene())
     room.reset(sim.scene(), sim.state(), getattr(sim, "seed", None))
     room.snap.step = int(getattr(session, "step_no", 0) or 0)
     room.set_params(sim.p)
     room.set_phase(_phase_name(getattr(session, "phase", "idle")))
-    observers.append(SceneObserver(hub, room))
+    if observer is None:
+        observer = SceneObserver(hub)
+        session.observers.append(observer)
+    observer.attach(room)
+    room.version += 1
     return {"url": f"{PREFIX}/{room.key}/"}

@@ -45,11 +45,12 @@ PAGE_HEADERS = {
 
 #: the page's Content-Security-Policy. Viser's single-file client unpacks itself: a zstd
 #: decoder in WebAssembly inflates the bundle, which then runs as an inline module script, so
-#: this one page (vendor code only, nothing a user wrote) needs inline scripts and WebAssembly;
+#: this one page (vendor code only, nothing a user wrote) needs inline scripts, WebAssembly
+#: and (somewhere in its bundle) string evaluation;
 #: everything else stays as strict as the app's own pages.
 PAGE_CSP = "; ".join([
     "default-src 'self'",
-    "script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval' blob:",
+    "script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:",
     "style-src 'self' 'unsafe-inline'",
     "img-src 'self' data: blob:",
     "font-src 'self' data:",

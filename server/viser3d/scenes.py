@@ -63,6 +63,25 @@ def strip(left: np.ndarray, right: np.ndarray, z: float) -> tuple[np.ndarray, np
     return verts, faces
 
 
+def flat_arrows(starts: np.ndarray, lengths: np.ndarray, z: float, shaft: float,
+                head: float) -> tuple[np.ndarray, np.ndarray]:
+    """Flat arrows along ±y lying at height ``z``: 7 vertices each (a shaft quad, then a head
+    triangle whose last vertex is the tip), so arrow k runs from vertex 7k to vertex 7k + 6."""
+    verts, faces = [], []
+    for k, ((x, y0), length) in enumerate(zip(np.asarray(starts, float), np.asarray(lengths, float))):
+        sign = 1.0 if length >= 0 else -1.0
+        size = max(abs(length), 1e-3)
+        h = min(head, size)
+        y1 = y0 + sign * size
+        yb = y1 - sign * h
+        w = head * 0.55 if size > 1e-3 else 0.0
+        verts += [(x - shaft / 2, y0, z), (x + shaft / 2, y0, z), (x - shaft / 2, yb, z),
+                  (x + shaft / 2, yb, z), (x - w, yb, z), (x + w, yb, z), (x, y1, z)]
+        o = 7 * k
+        faces += [(o, o + 1, o + 2), (o + 1, o + 3, o + 2), (o + 4, o + 5, o + 6)]
+    return np.asarray(verts, np.float32), np.asarray(faces, np.uint32)
+
+
 @dataclass
 class Snapshot:
     """What the pump hands a view: the latest frame and the session around it."""
@@ -124,7 +143,7 @@ class BenchView(SceneView):
     def camera_pose(self):
         s = self.static
         mid = 0.5 * float(s["length"])
-        return (mid, -6.0, 11.5), (mid, 0.3, 0.0)
+        return (mid, -5.0, 9.3), (mid, 0.3, 0.0)
 
     def legend_text(self) -> str:
         return ("**Colours** — teal: where the two demonstrators drove (one per fork); "
@@ -149,7 +168,7 @@ class BenchView(SceneView):
         half = float(s.get("band_half_width", 0.12))
         for fork, path in s["expert_paths"].items():
             v, f = ribbon(np.asarray(path, dtype=np.float32), half, 0.012)
-            sc.add_mesh_simple(f"/expert/{fork}", v, f, color=TEAL, opacity=0.75, side="double",
+            sc.add_mesh_simple(f"/expert/{fork}", v, f, color=TEAL, side="double",
                                cast_shadow=False, receive_shadow=False)
         right_path = np.asarray(s["expert_paths"]["right"])
         p0 = right_path[np.argmin(np.abs(right_path[:, 0] - 0.6 * float(s["rock"]["x"])))]
@@ -238,13 +257,19 @@ class BenchView(SceneView):
 class WindView(SceneView):
     """The wind sim: the centre line along the direction of travel, the robot (driven by the
     student) and the teacher's ghost, both with their tracks, a field of arrows as long as the
-    wind is strong, and beside the track the true wind next to the student's estimate."""
+    wind is strong, and beside the track the true wind next to the student's estimate.
+
+    Time runs along x (one metre per second); the offset from the line is y, ``LATERAL``
+    metres per unit, + being the wind's + direction, as in the 2-D plot. Arrows lie flat on
+    the ground so they read the same from any height."""
     sim_id = "wind"
-    LATERAL = 5.0      # viewer metres per unit of offset from the line
+    LATERAL = 5.0        # viewer metres per unit of offset from the line
+    FIELD_SCALE = 1.5    # metres of field arrow per unit of wind
+    GAUGE_SCALE = 1.6    # metres of gauge arrow per unit of wind (or of the estimate)
 
     def camera_pose(self):
         T = self._duration()
-        return (T * 0.5 + 0.8, -8.0, 9.5), (T * 0.5 + 0.8, 0.2, 0.0)
+        return (T * 0.5 + 1.0, -7.0, 10.0), (T * 0.5 + 1.0, 0.3, 0.0)
 
     def _duration(self) -> float:
         s = self.static
@@ -252,56 +277,60 @@ class WindView(SceneView):
 
     def legend_text(self) -> str:
         return ("**Colours** — orange: the robot, driven by the student, who sees only its "
-                "recent history; teal: the teacher's ghost, which is told the wind. Grey arrows: "
-                "the wind, as long as it is strong. Drag to orbit, scroll to zoom.")
+                "recent history, and the student's guess of the wind; teal: the teacher's "
+                "ghost, which is told the wind, and the true wind. Grey arrows: the wind, as "
+                "long as it is strong. Drag to orbit, scroll to zoom.")
 
     def build(self) -> None:
         sc, T = self.sc, self._duration()
         lat = float(self.static.get("lateral_range", 0.5)) * self.LATERAL
         self.lat = lat
+        self.gauge_x = T + 2.0
         sc.add_box("/ground", color=GROUND, dimensions=(T + 6, 2 * lat + 4, 0.02),
                    position=(T / 2 + 1.0, 0.0, -0.03), cast_shadow=False)
-        v, f = strip(np.array([[0, lat], [T, lat]], np.float32), np.array([[0, -lat], [T, -lat]], np.float32), 0.0)
+        v, f = strip(np.array([[0, lat], [T, lat]], np.float32),
+                     np.array([[0, -lat], [T, -lat]], np.float32), 0.0)
         sc.add_mesh_simple("/track", v, f, color=(222, 219, 210), side="double", cast_shadow=False)
         dash = np.array([[[t, 0, 0.01], [min(t + 0.35, T), 0, 0.01]] for t in np.arange(0, T, 0.6)],
                         np.float32)
         sc.add_line_segments("/centre_line", dash, INK, thickness=0.06)
-        sc.add_label("/centre_line/label", "centre line", position=(0.2, -0.25, 0.05), anchor="top-left")
-        edges = np.array([[[0, lat, 0.01], [T, lat, 0.01]], [[0, -lat, 0.01], [T, -lat, 0.01]]], np.float32)
+        sc.add_label("/centre_line/label", "centre line", position=(0.2, -0.25, 0.05),
+                     anchor="top-left")
+        edges = np.array([[[0, lat, 0.01], [T, lat, 0.01]], [[0, -lat, 0.01], [T, -lat, 0.01]]],
+                         np.float32)
         sc.add_line_segments("/track/edges", edges, MUTED, thickness=0.03)
-        # the wind field: a grid of arrows over the track, all of the current wind's length
+        # the wind field: arrows over the track, all as long as the current wind
         xs, ys = np.meshgrid(np.linspace(1.0, T - 1.0, 6), np.linspace(-lat * 0.6, lat * 0.6, 2))
         self.field_base = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float32)
-        self.field = sc.add_arrows("/wind/field", self._field_points(0.0), FIELD,
-                                   shaft_radius=0.05, head_radius=0.14, head_length=0.28)
-        self.field_label = sc.add_label("/wind/label", "wind", position=(0.8, lat + 0.3, 0.5),
-                                        anchor="bottom-left")
+        v, f = self._field_mesh(0.0)
+        self.field = sc.add_mesh_simple("/wind/field", v, f, color=FIELD, side="double",
+                                        flat_shading=True, cast_shadow=False)
+        sc.add_label("/wind/label", "wind", position=(1.0, lat + 0.3, 0.05), anchor="bottom-center")
         # the gauge beside the track: the truth (teal) next to the student's estimate (orange)
-        gx = T + 2.0
-        sc.add_label("/gauge/title", "wind: true vs the student's guess", position=(gx, lat + 0.6, 0.1),
-                     anchor="bottom-center")
-        sc.add_line_segments("/gauge/zero", np.array([[[gx - 1.0, 0, 0.3], [gx + 1.0, 0, 0.3]]], np.float32),
-                             MUTED, thickness=0.03)
-        self.gauge_true = sc.add_arrows("/gauge/true", self._gauge_points(gx - GAUGE_GAP, 0.0), TEAL,
-                                        shaft_radius=0.09, head_radius=0.22, head_length=0.36)
-        self.gauge_est = sc.add_arrows("/gauge/estimate", self._gauge_points(gx + GAUGE_GAP, 0.0), WARM,
-                                       shaft_radius=0.09, head_radius=0.22, head_length=0.36)
-        self.true_label = sc.add_label("/gauge/true_label", "true", position=(gx - GAUGE_GAP, -lat - 0.3, 0.3),
-                                       anchor="top-right")
-        self.est_label = sc.add_label("/gauge/estimate_label", "guess", position=(gx + GAUGE_GAP, -lat - 0.3, 0.3),
-                                      anchor="top-left")
+        gx = self.gauge_x
+        sc.add_label("/gauge/title", "wind: true vs the student's guess",
+                     position=(gx, lat + 0.6, 0.1), anchor="bottom-center")
+        sc.add_line_segments("/gauge/zero", np.array([[[gx - 1.2, 0, 0.02], [gx + 1.2, 0, 0.02]]],
+                                                     np.float32), MUTED, thickness=0.03)
+        self.gauge_true = sc.add_mesh_simple("/gauge/true", *self._gauge_mesh(-GAUGE_GAP, 0.0),
+                                             color=TEAL, side="double", flat_shading=True,
+                                             cast_shadow=False)
+        self.gauge_est = sc.add_mesh_simple("/gauge/estimate", *self._gauge_mesh(GAUGE_GAP, 0.0),
+                                            color=WARM, side="double", flat_shading=True,
+                                            cast_shadow=False)
+        self.true_label = sc.add_label("/gauge/true_label", "true",
+                                       position=(gx - GAUGE_GAP, -0.5, 0.05), anchor="top-right")
+        self.est_label = sc.add_label("/gauge/estimate_label", "guess",
+                                      position=(gx + GAUGE_GAP, -0.5, 0.05), anchor="top-left")
         # the robot and the teacher's ghost, each on a frame that carries its pose
         self.robot = sc.add_frame("/robot", show_axes=False)
         sc.add_box("/robot/body", color=WARM, dimensions=(0.8, 0.65, 0.45), position=(0, 0, 0.25))
         sc.add_box("/robot/mast", color=INK, dimensions=(0.08, 0.08, 0.45), position=(-0.15, 0, 0.7))
-        self.robot_label = sc.add_label("/robot/label", "robot (student)", position=(0, 0, 1.0),
-                                        anchor="bottom-center")
-        self.robot_arrow = sc.add_arrows("/robot/estimate", self._gauge_points(0.0, 0.0, scale=1.2), WARM,
-                                         shaft_radius=0.03, head_radius=0.08, head_length=0.15)
+        sc.add_label("/robot/label", "robot (student)", position=(0, 0, 1.0), anchor="bottom-center")
         self.ghost = sc.add_frame("/teacher", show_axes=False)
         sc.add_box("/teacher/body", color=TEAL, dimensions=(0.8, 0.65, 0.45), position=(0, 0, 0.25),
                    opacity=0.55)
-        sc.add_label("/teacher/label", "teacher (told the wind)", position=(0, 0, 0.45),
+        sc.add_label("/teacher/label", "teacher (told the wind)", position=(0, 0, 0.0),
                      anchor="top-center")
         empty = np.zeros((1, 2, 3), np.float32)
         self.robot_track = sc.add_line_segments("/robot_track", empty, WARM, thickness=0.06)
@@ -310,18 +339,16 @@ class WindView(SceneView):
         self._estimate = None
         self._hist_len = -1
 
-    def _field_points(self, wind: float) -> np.ndarray:
+    def _field_mesh(self, wind: float):
         n = len(self.field_base)
-        length = 1.5 * wind          # metres of arrow per unit of wind; + points up (+y)
-        start = np.concatenate([self.field_base, np.full((n, 1), 0.35, np.float32)], 1)
-        start[:, 1] -= length / 2
-        end = start.copy()
-        end[:, 1] += length if abs(length) > 1e-3 else 1e-3
-        return np.stack([start, end], 1).astype(np.float32)
+        length = self.FIELD_SCALE * wind
+        starts = self.field_base.copy()
+        starts[:, 1] -= length / 2       # centred on their grid points
+        return flat_arrows(starts, np.full(n, length), z=0.02, shaft=0.12, head=0.34)
 
-    def _gauge_points(self, x: float, value: float, scale: float = 1.6) -> np.ndarray:
-        y1 = scale * value if abs(value) > 1e-3 else 1e-3
-        return np.array([[[x, 0.0, 0.3], [x, y1, 0.3]]], np.float32)
+    def _gauge_mesh(self, dx: float, value: float):
+        return flat_arrows(np.array([[self.gauge_x + dx, 0.0]], np.float32),
+                           np.array([self.GAUGE_SCALE * value]), z=0.03, shaft=0.22, head=0.6)
 
     def title(self, snap: Snapshot | None = None) -> str:
         if snap is None or snap.state is None:
@@ -338,22 +365,18 @@ class WindView(SceneView):
         st = snap.state
         if st is None:
             return
-        dt, L = float(self.static.get("dt", 0.05)), self.LATERAL
+        dt, L, edge = float(self.static.get("dt", 0.05)), self.LATERAL, self.lat + 0.5
         along = float(st["t"]) * dt
-        clamp = lambda v: max(-self.lat - 0.5, min(self.lat + 0.5, L * float(v)))  # noqa: E731
-        self.robot.position = (along, clamp(st["x"]), 0.0)
-        self.ghost.position = (along, clamp(st["ghost"]), 0.0)
+        self.robot.position = (along, float(np.clip(L * st["x"], -edge, edge)), 0.0)
+        self.ghost.position = (along, float(np.clip(L * st["ghost"], -edge, edge)), 0.0)
         wind, est = float(st["wind"]), float(st["estimate"])
         if wind != self._wind:
-            self.field.points = self._field_points(wind)
-            gx = self._duration() + 2.0
-            self.gauge_true.points = self._gauge_points(gx - GAUGE_GAP, wind)
+            self.field.vertices = self._field_mesh(wind)[0]
+            self.gauge_true.vertices = self._gauge_mesh(-GAUGE_GAP, wind)[0]
             self.true_label.text = f"true {wind:+.2f}"
             self._wind = wind
         if est != self._estimate:
-            gx = self._duration() + 2.0
-            self.gauge_est.points = self._gauge_points(gx + GAUGE_GAP, est)
-            self.robot_arrow.points = self._gauge_points(0.0, est, scale=1.2)
+            self.gauge_est.vertices = self._gauge_mesh(GAUGE_GAP, est)[0]
             self.est_label.text = f"guess {est:+.2f}"
             self._estimate = est
         hist = snap.history
@@ -362,10 +385,10 @@ class WindView(SceneView):
             h = np.asarray(hist[:n], dtype=np.float32)
             h = h[:: max(1, n // 240)]
             xs = h[:, 0] * dt
-            for handle, col in ((self.robot_track, 1), (self.ghost_track, 2)):
-                ys = np.clip(L * h[:, col], -self.lat - 0.5, self.lat + 0.5)
-                pts = np.stack([xs, ys, np.full(len(h), 0.02 if col == 1 else 0.015)], 1)
-                handle.points = polyline_segments(pts.astype(np.float32))
+            for handle, col, z in ((self.robot_track, 1, 0.02), (self.ghost_track, 2, 0.015)):
+                ys = np.clip(L * h[:, col], -edge, edge)
+                pts = np.stack([xs, ys, np.full(len(h), z)], 1).astype(np.float32)
+                handle.points = polyline_segments(pts)
             self._hist_len = n
         self.status.content = self.title(snap)
 

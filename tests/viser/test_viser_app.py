@@ -156,24 +156,31 @@ def test_the_wind_scene_shows_the_wind_and_the_students_estimate(live):
         await w.send(type="set", params={"wind": -1.2})
         state = (await w.steps(60))["state"]
 
+        def arrows(l: SceneLog, name: str):
+            """(base y, tip y) of each flat arrow of a node (7 vertices an arrow)."""
+            v = l.nodes[name].get("props", {}).get("vertices")
+            if v is None:
+                return None
+            v = v.reshape(-1, 7, 3)
+            return v[:, 0, 1], v[:, 6, 1]
+
         def field_matches(l: SceneLog) -> bool:
-            props = l.nodes["/wind/field"].get("props", {})
-            pts = props.get("points")
-            if pts is None or len(pts) < 6:
-                return False
-            seg = pts.reshape(-1, 2, 3)
-            dy = seg[:, 1, 1] - seg[:, 0, 1]
-            return bool(abs(dy + 1.5 * 1.2).max() < 1e-3)   # as long as the wind, pointing down
+            ends = arrows(l, "/wind/field")
+            # every field arrow as long as the wind, pointing down (the wind is negative)
+            return ends is not None and len(ends[0]) >= 6 and \
+                bool(abs((ends[1] - ends[0]) + 1.5 * 1.2).max() < 1e-3)
 
         assert await read_until(ws, log, field_matches)
         robot = lambda l: (l.position("/robot") or (None,))[0]  # noqa: E731
         assert await read_until(ws, log, lambda l: robot(l) is not None
                                 and abs(robot(l) - state["t"] * 0.05) < 1e-3)
 
-        def estimate_drawn(l: SceneLog) -> bool:
-            pts = l.nodes["/gauge/estimate"].get("props", {}).get("points")
-            return pts is not None and abs(pts.reshape(-1, 3)[1, 1] - 1.6 * state["estimate"]) < 1e-3
-        assert await read_until(ws, log, estimate_drawn)
+        def beside(l: SceneLog) -> bool:    # the estimate's arrow and the truth's, side by side
+            est, true = arrows(l, "/gauge/estimate"), arrows(l, "/gauge/true")
+            return est is not None and true is not None and \
+                abs((est[1] - est[0])[0] - 1.6 * state["estimate"]) < 1e-3 and \
+                abs((true[1] - true[0])[0] + 1.6 * 1.2) < 1e-3
+        assert await read_until(ws, log, beside)
         await ws.close()
         await w.close()
     run(scenario())

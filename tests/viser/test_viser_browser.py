@@ -1,0 +1,124 @@
+"""The 3-D scenes in headless Chromium with software WebGL: each scene renders through the
+app's proxy, framed, in the lecture's colours, with its labels. Screenshots are kept under
+``.cache/screens/`` (or $LECTURE_SCREENS) for a person to look at."""
+from __future__ import annotations
+
+import asyncio
+import os
+import shutil
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.browser.conftest import CHROMIUM, _unavailable
+from tests.viser.conftest import SimClient
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[2]
+SCREENS = Path(os.environ.get("LECTURE_SCREENS", ROOT / ".cache" / "screens"))
+WEBGL_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+              "--disable-background-networking", "--no-first-run"]
+# SPEC §6, as server/viser3d/scenes.py draws them
+TEAL, WARM, RED = (14, 138, 134), (226, 121, 47), (210, 66, 79)
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    if not CHROMIUM.exists() and not shutil.which("chromium"):
+        _unavailable(f"Chromium is not installed at {CHROMIUM} (apt-get install chromium)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _unavailable("playwright is not installed (pip install playwright)")
+    executable = str(CHROMIUM) if CHROMIUM.exists() else shutil.which("chromium")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=executable, args=WEBGL_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def loop():
+    """An event loop on its own thread (Playwright's sync API owns this one)."""
+    lp = asyncio.new_event_loop()
+    thread = threading.Thread(target=lp.run_forever, daemon=True)
+    thread.start()
+    yield lambda coro: asyncio.run_coroutine_threadsafe(coro, lp).result(240)
+    lp.call_soon_threadsafe(lp.stop)
+    thread.join(5)
+
+
+def share_of(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> float:
+    """The share of pixels within ``tol`` (per channel) of a colour, allowing for shading."""
+    d = np.abs(img[..., :3].astype(int) - np.array(rgb)).max(axis=-1)
+    return float((d <= tol).mean())
+
+
+def shoot(chromium, live, url: str, name: str) -> np.ndarray:
+    from PIL import Image
+
+    context = chromium.new_context(viewport={"width": 1280, "height": 720})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
+    page.goto(f"{live.base}{url}")
+    page.wait_for_selector("canvas", timeout=30_000)
+    page.wait_for_timeout(6000)              # software WebGL: a few frames a second
+    for button in page.locator(".mantine-Notification-root button").all():
+        button.click()                       # the "software rendering" notice covers the scene
+    page.wait_for_timeout(1500)
+    SCREENS.mkdir(parents=True, exist_ok=True)
+    path = SCREENS / f"viser-{name}.png"
+    page.screenshot(path=str(path), timeout=60_000)
+    context.close()
+    csp = [e for e in errors if "Content Security Policy" in e]
+    assert not csp, csp
+    return np.asarray(Image.open(path).convert("RGB"))
+
+
+def test_the_bench_scene_renders_lane_rock_band_car_and_plan(live, chromium, loop):
+    async def prepare():
+        b = await SimClient.open(live, "bench", live.student("Ada"))
+        await b.send(type="reset", params={"method": "diffusion", "noise": 0.08}, seed=3)
+        await b.expect("frame")
+        state = (await b.steps(130))["state"]
+        url = (await b.view3d())["data"]["url"]
+        return b, state, url
+    b, state, url = loop(prepare())
+    try:
+        assert state["plan"] and not state["failure"]
+        img = shoot(chromium, live, url, "bench")
+        scene = img[:, :900]                 # the 3-D view, left of Viser's panel
+        assert share_of(scene, TEAL) > 0.004, "the expert band is missing"
+        assert share_of(scene, RED) > 0.001, "the rock is missing"
+        assert share_of(scene, WARM) > 0.0005, "the car, its trail and plan are missing"
+        # framed: the lane spans most of the view's width
+        lane = np.abs(scene.astype(int) - np.array([190, 186, 176])).max(-1) < 30
+        cols = np.flatnonzero(lane.any(axis=0))
+        assert cols.size and cols[-1] - cols[0] > 0.6 * scene.shape[1]
+    finally:
+        loop(b.close())
+
+
+def test_the_wind_scene_renders_robot_teacher_and_both_winds(live, chromium, loop):
+    async def prepare():
+        w = await SimClient.open(live, "wind", live.student("Grace"))
+        await w.send(type="reset", params={"wind": 0.8}, seed=2)
+        await w.expect("frame")
+        state = (await w.steps(120))["state"]
+        url = (await w.view3d())["data"]["url"]
+        return w, state, url
+    w, state, url = loop(prepare())
+    try:
+        img = shoot(chromium, live, url, "wind")
+        scene = img[:, :900]
+        assert share_of(scene, TEAL) > 0.0005, "the teacher, its track or the true wind is missing"
+        assert share_of(scene, WARM) > 0.0008, "the robot, its track or its estimate is missing"
+        field = share_of(scene, (132, 146, 168))
+        assert field > 0.002, "the wind field is missing"
+    finally:
+        loop(w.close())
