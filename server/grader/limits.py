@@ -37,9 +37,10 @@ class Limits:
     reply_values: int = 1 << 16
     """Most numbers, strings and containers one reply may carry (array elements included):
     decoding is counted as it goes and stops past this, so a reply costs bounded parent work."""
-    reply_containers: int = 1 << 12
-    """Most lists, tuples and dicts one reply may carry (the labs return a few arrays)."""
-    reply_min_bytes: int = 64 << 10
+    reply_containers: int = 1 << 10
+    """Most lists, tuples and dicts one reply may carry (the labs return a few arrays, or at
+    most a few hundred rows as lists)."""
+    reply_min_bytes: int = 16 << 10
     """Every call may return at least this much; beyond it a call's reply is capped at
     ``reply_factor`` times the size of its request (see :meth:`reply_bytes`)."""
     reply_factor: int = 8

@@ -62,8 +62,10 @@ def explain(err: StudentCodeError, function: str | None, limits: Limits = Limits
     if kind == "memory":
         return f"{fn} used more memory than a submission may. Are you building a huge array?"
     if kind == "output_too_large":
-        return (f"{fn} returned (or printed) more than {limits.output_bytes >> 20} MiB; return "
-                f"just the value asked for.")
+        return (f"{fn} returned (or printed) more than the grader accepts ({detail}). A call may "
+                f"return about as much as it is given (at most {limits.output_bytes >> 20} MiB) "
+                f"and print at most {limits.stdout_reply_bytes >> 10} KiB; return just the value "
+                f"asked for, as plain numpy arrays.")
     if kind == "crashed":
         return (f"The process running {fn} ended before it returned a value (exit(), os._exit, "
                 f"or a crash). Return the value instead.")

@@ -38,7 +38,7 @@ JOB_SECONDS = 6.0
 PER_ADDRESS = 2
 #: wall-clock seconds of grading per sliding minute
 STUDENT_SECONDS_PER_MINUTE = 20.0
-ADDRESS_SECONDS_PER_MINUTE = 40.0
+ADDRESS_SECONDS_PER_MINUTE = 90.0
 
 
 class Refused(Exception):

@@ -15,7 +15,8 @@ a fresh ``python -c "import numpy ..."`` per submission (no zygote, no sandbox: 
 honest alternative) — same HTTP path, same hidden tests, same storage — and prints the ratio.
 
 The per-student rate limit (default 30 a minute) is raised for the run, since each client
-submits far more often than a student may; everything else is as served.
+submits far more often than a student may, and so are the per-address limits (every client
+here shares 127.0.0.1); everything else is as served.
 Targets (SPEC §10): p50 ≤ 30 ms, p99 ≤ 150 ms, ≥ 3× faster than the fresh-interpreter runner.
 """
 from __future__ import annotations
@@ -121,6 +122,12 @@ def serve(port: int, data_dir: str, runner: str) -> None:
                         start_grader=(runner == "sandbox"), rate_limit_per_minute=1_000_000,
                         instructor_token="bench-instructor")
     app = create_app(settings)
+    from server.labs.service import LabService
+    try:  # every bench client shares 127.0.0.1: lift the per-address and wall-clock budgets
+        app.state.lab_service = LabService(1_000_000, per_address=10_000, student_seconds=1e9,
+                                           address_seconds=1e9)
+    except TypeError:  # a service without them
+        app.state.lab_service = LabService(1_000_000)
     if runner != "sandbox":
         inner = app.router.lifespan_context
 

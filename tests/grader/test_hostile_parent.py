@@ -47,8 +47,8 @@ def test_amplifying_reply_cannot_make_the_parent_decode_400k_containers(grader):
 
 
 def test_amplifying_reply_within_the_frame_cap_is_refused_after_a_bounded_count(grader):
-    # ~60 KB, within this call's frame cap: decoding stops at the container limit
-    with grader.session(code(AMPLIFY.format(n=20_000))) as child:
+    # ~15 KB, within this call's frame cap: decoding stops at the container limit
+    with grader.session(code(AMPLIFY.format(n=5_000))) as child:
         with pytest.raises(StudentCodeError) as info:
             child.call("f", np.zeros(3))
         assert info.value.kind == "output_too_large" and "too complex" in info.value.message
@@ -60,7 +60,7 @@ def test_amplifying_reply_within_the_frame_cap_is_refused_after_a_bounded_count(
 def test_reply_frame_cannot_exceed_what_the_call_warrants(grader):
     big = "import numpy as np\ndef f(x):\n    return np.zeros(60_000)\n"
     e = error_of(grader, big, "f", 1.0)
-    assert e.kind == "output_too_large" and "65536" in e.message
+    assert e.kind == "output_too_large" and str(grader.limits.reply_min_bytes) in e.message
     # a call given a large input may return as much
     assert run(grader, big, "f", np.zeros(20_000)).shape == (60_000,)
 
@@ -75,7 +75,7 @@ def test_trickled_reply_cannot_cost_a_read_per_byte(grader, monkeypatch):
                 os.write(fd, data[i:i + 1])
         P.write_frame = slow
         def f():
-            return "x" * 20000
+            return "x" * 12000
     """)
     reads = []
     real_read = os.read
@@ -88,9 +88,9 @@ def test_trickled_reply_cannot_cost_a_read_per_byte(grader, monkeypatch):
             return real_read(f, n)
 
         monkeypatch.setattr(os, "read", counting)
-        assert child.call("f") == "x" * 20000
+        assert child.call("f") == "x" * 12000
         monkeypatch.setattr(os, "read", real_read)
-    assert len(reads) < 2000, f"{len(reads)} reads for a 20 kB frame sent a byte at a time"
+    assert len(reads) < 200, f"{len(reads)} reads for a 12 kB frame sent a byte at a time"
 
 
 def test_int_beyond_float_range_is_refused_at_decoding(grader):
