@@ -30,13 +30,16 @@ def class_progress(db: Session) -> list[dict]:
     for sid, sim, n in db.execute(select(SimRun.student_id, SimRun.sim_id, SimRun.runs)):
         runs[sid][sim] = n
     quizzes: dict[str, dict[str, dict]] = defaultdict(dict)
-    for sid, quiz, n, ever in db.execute(
-            select(QuizAttempt.student_id, QuizAttempt.quiz_id, func.count(),
-                   func.max(case((QuizAttempt.correct, 1), else_=0)))
-            .group_by(QuizAttempt.student_id, QuizAttempt.quiz_id)):
-        quizzes[sid][quiz] = {"attempts": n, "correct": bool(ever)}
-    for sid, quiz, choice, correct in first_attempts(db):
-        quizzes[sid][quiz].update(first_choice=choice, first_correct=bool(correct))
+    # one statement, so one consistent snapshot while students keep answering
+    agg = (select(QuizAttempt.student_id, QuizAttempt.quiz_id, func.count().label("n"),
+                  func.max(case((QuizAttempt.correct, 1), else_=0)).label("ever"),
+                  func.min(QuizAttempt.id).label("first_id"))
+           .group_by(QuizAttempt.student_id, QuizAttempt.quiz_id).subquery())
+    for sid, quiz, n, ever, choice, correct in db.execute(
+            select(agg.c.student_id, agg.c.quiz_id, agg.c.n, agg.c.ever, QuizAttempt.choice,
+                   QuizAttempt.correct).join(QuizAttempt, QuizAttempt.id == agg.c.first_id)):
+        quizzes[sid][quiz] = {"attempts": n, "correct": bool(ever), "first_choice": choice,
+                              "first_correct": bool(correct)}
     labs: dict[str, dict[str, dict]] = defaultdict(dict)
     for sid, lab, n, best, last in db.execute(
             select(Submission.student_id, Submission.lab_id, func.count(),
