@@ -135,6 +135,14 @@ def bimodal_net():
     return NumpyEpsNet(w)
 
 
+@pytest.fixture(scope="module")
+def small_net():
+    """A barely trained net: enough for properties that hold for any ε-network."""
+    rng = np.random.default_rng(1)
+    return NumpyEpsNet(train_eps_net(rng.uniform(-1, 1, (64, 1)), None,
+                                     EpsNetConfig(iters=20, hidden=16)))
+
+
 def test_numpy_net_matches_the_torch_net():
     cfg = EpsNetConfig(iters=20, hidden=16, layers=2)
     rng = np.random.default_rng(0)
@@ -151,6 +159,7 @@ def test_numpy_net_matches_the_torch_net():
     np.testing.assert_allclose(net(x, t, c), want, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sampler,steps", [("ddpm", 100), ("ddim", 20)])
 def test_trained_sampler_lands_in_the_two_modes(bimodal_net, sampler, steps):
     x = sample(bimodal_net, Schedule(T), None, 1000, steps, sampler, np.random.default_rng(3))[:, 0]
@@ -159,18 +168,18 @@ def test_trained_sampler_lands_in_the_two_modes(bimodal_net, sampler, steps):
     assert 0.35 <= (x < 0).mean() <= 0.65
 
 
-def test_sampling_is_deterministic_given_the_seed(bimodal_net):
+def test_sampling_is_deterministic_given_the_seed(small_net):
     s = Schedule(T)
-    a, ta = sample(bimodal_net, s, None, 8, 20, "ddpm", np.random.default_rng(5), True)
-    b, tb = sample(bimodal_net, s, None, 8, 20, "ddpm", np.random.default_rng(5), True)
+    a, ta = sample(small_net, s, None, 8, 20, "ddpm", np.random.default_rng(5), True)
+    b, tb = sample(small_net, s, None, 8, 20, "ddpm", np.random.default_rng(5), True)
     assert ta.shape == (21, 8, 1)
     assert np.array_equal(a, b) and np.array_equal(ta, tb)
     assert np.array_equal(ta[-1], a)
 
 
-def test_denoise_step_rejects_an_unknown_sampler(bimodal_net):
+def test_denoise_step_rejects_an_unknown_sampler(small_net):
     with pytest.raises(ValueError):
-        denoise_step(bimodal_net, Schedule(T), np.zeros((1, 1)), 5, 4, None, "euler",
+        denoise_step(small_net, Schedule(T), np.zeros((1, 1)), 5, 4, None, "euler",
                      np.random.default_rng(0))
 
 

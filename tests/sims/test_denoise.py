@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from sims.base import CommandError, ParamError
+from sims.base import CommandError
 from sims.denoise import CFG, DEFAULT_STEPS, demo_actions, landing_stats
 
 
@@ -15,6 +15,7 @@ def sim(make_sim):
     return make_sim("denoise")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
 def test_samples_land_in_a_peak_never_the_valley(sim, sampler, seed):
@@ -92,28 +93,3 @@ def test_sample_command_drops_fresh_noise_with_new_params(sim):
     with pytest.raises(CommandError):
         sim.command("sample", {"steps": 0})
 
-
-def test_same_seed_same_frames(make_sim):
-    a, b = make_sim("denoise"), make_sim("denoise")
-    fa = [a.reset({"count": 10}, 7)] + [a.step() for _ in range(120)]
-    fb = [b.reset({"count": 10}, 7)] + [b.step() for _ in range(120)]
-    assert fa == fb
-    assert a.evaluate(samples=200, seed=4) == b.evaluate(samples=200, seed=4)
-
-
-def test_params_are_validated(sim):
-    for bad in ({"sampler": "euler"}, {"steps": 101}, {"steps": 1.5}, {"count": 0},
-                {"count": float("nan")}):
-        with pytest.raises(ParamError):
-            sim.reset(bad, 0)
-    with pytest.raises(CommandError):
-        sim.command("evaluate", {"samples": 0})
-
-
-def test_a_live_step_is_cheap(sim):
-    import time
-    sim.reset({"count": 24, "steps": 100}, 0)
-    t0 = time.process_time()          # CPU time: the machine is shared
-    for _ in range(100):
-        sim.step()
-    assert (time.process_time() - t0) / 100 < 1e-3

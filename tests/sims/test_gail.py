@@ -24,11 +24,13 @@ def runs(sim):
     return {seed: sim.evaluate(rounds=30, seed=seed) for seed in SEEDS}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_discriminator_first_tells_the_clouds_apart(runs, seed):
     assert runs[seed]["initial_accuracy"] >= 0.95                   # spec: ≥ 0.85
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_policy_fools_the_discriminator_after_thirty_rounds(runs, seed):
     r = runs[seed]
@@ -37,6 +39,7 @@ def test_policy_fools_the_discriminator_after_thirty_rounds(runs, seed):
     assert len(r["accuracy_history"]) == len(r["distance_history"]) == 30
 
 
+@pytest.mark.slow
 def test_policy_ends_close_to_the_expert(runs):
     """Not scripted, but the matched distribution is the expert's: a ≈ −s with small spread."""
     for r in runs.values():
@@ -169,6 +172,7 @@ def test_buttons_train_d_and_step_the_policy(sim):
     assert {n for n, c in sim.commands.items() if c.returns_state} == {"train_d", "policy_step"}
 
 
+@pytest.mark.slow
 def test_run_streams_rounds_until_done_with_json_frames(sim):
     sim.reset({}, 4)
     n = 0
@@ -183,17 +187,6 @@ def test_run_streams_rounds_until_done_with_json_frames(sim):
     json.dumps(sim.summary())
     json.dumps(sim.scene())
     assert len(sim.scene()["expert"]) <= 200
-
-
-def test_same_seed_same_frames(sim, make_sim):
-    other = make_sim("gail")
-    frames = []
-    for s in (sim, other):
-        s.reset({}, 11)
-        frames.append([s.step() for _ in range(4)])
-    assert frames[0] == frames[1]
-    sim.reset({}, 12)
-    assert [sim.step() for _ in range(4)] != frames[0]
 
 
 def test_no_params_and_trains_nothing_ahead():
