@@ -151,14 +151,19 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
     made of a million tiny containers costs the parent a bounded amount of work. Array
     elements count as values (they are converted by numpy, not by this loop).
     """
-    values, containers = 1, 0
-    too_many = TooComplex(f"the value holds more than {max_values} numbers and containers")
+    values, containers = 1, 1 if isinstance(tree, (list, dict)) else 0
 
-    def count(n: int) -> None:
-        nonlocal values
-        values += n  # children are counted before any of them is touched
+    def count(children) -> None:
+        """Count a container's children -- values, and containers among them -- at C speed
+        (``map(type, ...)``) before any of them is touched or queued."""
+        nonlocal values, containers
+        values += len(children)
         if max_values is not None and values > max_values:
-            raise too_many
+            raise TooComplex(f"the value holds more than {max_values} numbers and containers")
+        kinds = list(map(type, children))
+        containers += kinds.count(list) + kinds.count(dict)
+        if max_containers is not None and containers > max_containers:
+            raise TooComplex(f"the value holds more than {max_containers} lists, tuples and dicts")
 
     out: list = []
     # a stack of (node, depth, parent, key): the rebuilt value is stored at parent[key]
@@ -176,30 +181,29 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
                 raise ProtocolError("an integer is too large to be converted to a float")
             value = node
         elif isinstance(node, (list, dict)):
-            containers += 1
-            if max_containers is not None and containers > max_containers:
-                raise TooComplex(f"the value holds more than {max_containers} lists, tuples "
-                                 f"and dicts")
             if isinstance(node, list):
-                count(len(node))
+                count(node)
                 value = [None] * len(node)
                 for i in range(len(node) - 1, -1, -1):
                     stack.append((node[i], depth + 1, value, i))
             elif "__ndarray__" in node:
                 flat = node.get("__ndarray__")
                 if isinstance(flat, list):
-                    count(len(flat))
+                    values += len(flat)  # converted by numpy, never walked here
+                    if max_values is not None and values > max_values:
+                        raise TooComplex(f"the value holds more than {max_values} numbers and "
+                                         f"containers")
                 value = _array_from_tree(node)
             elif "__tuple__" in node:
                 items = node["__tuple__"]
                 if len(node) != 1 or not isinstance(items, list):
                     raise ProtocolError("malformed tuple")
-                count(len(items))
+                count(items)
                 value = _TupleBuilder(len(items))
                 for i in range(len(items) - 1, -1, -1):
                     stack.append((items[i], depth + 1, value.items, i))
             else:
-                count(len(node))
+                count(list(node.values()))
                 value = {}
                 for k, v in node.items():
                     k = k if k.isascii() else k.encode("utf-8", "replace").decode("utf-8")
