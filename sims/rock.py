@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from .base import Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
+from .learn.gmm import MDNConfig, NumpyMDN, train_mdn
 from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
 
 POLICIES = ("mean", "multimodal")
@@ -79,7 +80,8 @@ class RockConfig:
     mse_epochs: int = 100
     components: int = 3
     """K, the mixture's components (more than the two swerves: it must find them itself)"""
-    mdn_epochs: int = 120
+    mdn_iters: int = 1200
+    """Adam steps of the mixture's fit (minibatches of 256)"""
     min_sigma: float = 0.02
     """floor of each component's spread (steering units), for a stable likelihood"""
     seed: int = 0
@@ -154,39 +156,15 @@ class MeanPolicy:
         return np.clip(self.net(obs), -1.0, 1.0)
 
 
-def mdn_split(out: torch.Tensor | np.ndarray, K: int, H: int, min_sigma: float):
-    """Network output (n, K·(H+2)) → logits (n, K), means (n, K, H), sigmas (n, K)."""
-    logits, means, raw = out[:, :K], out[:, K:K + K * H], out[:, K + K * H:]
-    lib = torch if isinstance(out, torch.Tensor) else np
-    softplus = torch.nn.functional.softplus if lib is torch else (lambda v: np.logaddexp(0, v))
-    return logits, means.reshape(-1, K, H), min_sigma + softplus(raw)
-
-
-def mdn_nll(K: int, H: int, min_sigma: float):
-    """−log p(chunk | obs) under the mixture (isotropic Gaussian components), batch mean."""
-    def loss(out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        logits, means, sig = mdn_split(out, K, H, min_sigma)
-        sq = ((y[:, None, :] - means) ** 2).sum(-1)                         # (n, K)
-        log_comp = -0.5 * sq / sig ** 2 - H * torch.log(sig)
-        return -torch.logsumexp(torch.log_softmax(logits, -1) + log_comp, -1).mean()
-    return loss
-
-
 class MixturePolicy:
-    """The mixture density network: per observation, pick a component by its weight and
-    sample a chunk from it."""
+    """The mixture density network (``sims.learn.gmm``): per observation, pick a component by
+    its weight and sample a chunk from it."""
 
-    def __init__(self, weights: list, K: int, H: int, min_sigma: float):
-        self.net, self.K, self.H, self.min_sigma = NumpyMLP(weights), K, H, min_sigma
+    def __init__(self, weights: dict):
+        self.mdn = NumpyMDN(weights)
 
     def __call__(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        logits, means, sig = mdn_split(self.net(obs), self.K, self.H, self.min_sigma)
-        p = np.exp(logits - logits.max(1, keepdims=True))
-        p /= p.sum(1, keepdims=True)
-        k = (rng.random((len(obs), 1)) > np.cumsum(p, 1)).sum(1).clip(0, self.K - 1)  # (n,)
-        rows = np.arange(len(obs))
-        z = rng.standard_normal((len(obs), self.H))
-        return np.clip(means[rows, k] + sig[rows, k, None] * z, -1.0, 1.0)
+        return np.clip(self.mdn.sample(obs, rng), -1.0, 1.0)
 
 
 class Drive:
@@ -249,17 +227,16 @@ def train_models(cfg: RockConfig = CFG, progress: ProgressFn = no_progress) -> d
     asked = np.arange(0, cfg.steps, cfg.execute)
     obs = observe(S[:, asked, 0], S[:, asked, 1], cfg).reshape(-1, 2)          # (n·|asked|, 2)
     target = chunks(U, cfg.horizon)[:, asked].reshape(-1, cfg.horizon)        # (n·|asked|, H)
-    total = cfg.mse_epochs + cfg.mdn_epochs
+    total = cfg.mse_epochs + 1
     reg = mlp(2, cfg.horizon, hidden=cfg.hidden, layers=2, seed=cfg.seed)
     fit(reg, obs, target, FitConfig(epochs=cfg.mse_epochs, lr=3e-3, seed=cfg.seed),
         on_epoch=lambda e, n: progress("train policies", e, total))
-    K, H = cfg.components, cfg.horizon
-    mdn = mlp(2, K * (H + 2), hidden=cfg.hidden, layers=2, seed=cfg.seed)
-    fit(mdn, obs, target, FitConfig(epochs=cfg.mdn_epochs, lr=3e-3, seed=cfg.seed),
-        loss=mdn_nll(K, H, cfg.min_sigma),
-        on_epoch=lambda e, n: progress("train policies", cfg.mse_epochs + e, total))
+    mdn = train_mdn(obs, target, MDNConfig(components=cfg.components, hidden=cfg.hidden,
+                                           layers=2, iters=cfg.mdn_iters, lr=3e-3,
+                                           min_std=cfg.min_sigma, seed=cfg.seed))
+    progress("train policies", total, total)
     shown = np.concatenate([np.flatnonzero(side < 0)[:6], np.flatnonzero(side > 0)[:6]])
-    return {"mean": to_weights(reg), "multimodal": to_weights(mdn),
+    return {"mean": to_weights(reg), "multimodal": mdn,
             "demo_paths": [[round(float(v), 4) for v in S[i, :, 1]] for i in shown],
             "demo_sides": [int(side[i]) for i in shown],
             "demo_swerve_commands": demo_swerve_commands(U, side, cfg),
@@ -342,8 +319,7 @@ class RockSim(Sim):
         super().__init__(models)
         self.cfg = CFG
         self.policies = {"mean": MeanPolicy(models["mean"]),
-                         "multimodal": MixturePolicy(models["multimodal"], CFG.components,
-                                                     CFG.horizon, CFG.min_sigma)}
+                         "multimodal": MixturePolicy(models["multimodal"])}
 
     def scene(self) -> dict:
         c = self.cfg
