@@ -25,6 +25,8 @@ def test_docs_render_offline(browser, live_server, path, ready):
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    # a Content-Security-Policy violation (inline script, eval) is reported on the console
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     try:
         page.goto(live_server + path)
         title = page.locator(ready).first
@@ -35,4 +37,7 @@ def test_docs_render_offline(browser, live_server, path, ready):
     finally:
         context.close()
     assert not outside, f"{path} tried to reach {outside}"
+    # ReDoc's footer always asks for its vendor's logo; the page's CSP blocks it before any
+    # request leaves (it never reaches the route above), so that one report is expected
+    errors = [e for e in errors if "cdn.redoc.ly/redoc/logo-mini.svg" not in e]
     assert not errors, errors
