@@ -28,8 +28,10 @@ log = logging.getLogger("lecture.viser")
 
 #: bytes of randomness in a room key (SPEC §9 asks for at least 128 bits)
 KEY_BYTES = 24
-#: the most scene updates a viewer gets per second
-DEFAULT_RATE_HZ = 30.0
+#: the most scene updates a viewer gets per second. SPEC §9 caps it at 30; one update costs
+#: about 1.4 ms of CPU all told (pose setters, encoding, sending; measured on a loaded 2-core
+#: machine), so 20 viewers at 20 Hz take about half a core and the 2-D streams keep theirs.
+DEFAULT_RATE_HZ = 20.0
 #: frames of wind history kept per room for the robot's and the teacher's tracks
 MAX_HISTORY = 2000
 

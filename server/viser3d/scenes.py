@@ -9,6 +9,7 @@ is one metre in the viewer; z is up. Colours follow SPEC §6.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -105,6 +106,7 @@ class SceneView:
         self.static = scene
         self.sc = client.scene
         self.status = client.gui.add_markdown(self.title(), order=0)
+        self._status_text, self._status_at, self._status_phase = None, 0.0, None
         self.legend = client.gui.add_markdown(self.legend_text(), order=1)
         self.build()
         pos, at = self.camera_pose()
@@ -117,6 +119,17 @@ class SceneView:
 
     def camera_pose(self):
         return self.camera
+
+    #: the heads-up text (step count, phase) is rewritten at most this often
+    STATUS_EVERY = 0.25
+
+    def show_status(self, snap: Snapshot) -> None:
+        now = time.monotonic()
+        text = self.title(snap)
+        urgent = snap.phase != self._status_phase    # a pause or the end shows at once
+        if text != self._status_text and (urgent or now - self._status_at >= self.STATUS_EVERY):
+            self.status.content = text
+            self._status_text, self._status_at, self._status_phase = text, now, snap.phase
 
     def title(self) -> str:
         return ""
@@ -203,6 +216,8 @@ class BenchView(SceneView):
         self.cross = sc.add_line_segments("/failure", cross, RED, thickness=0.09, visible=False)
         self._trail_len = -1
         self._plan = None
+        self._label = None
+        self._pose = None
 
     def title(self, snap: Snapshot | None = None) -> str:
         if snap is None or snap.state is None:
@@ -225,10 +240,14 @@ class BenchView(SceneView):
             return
         car = st["car"]
         x, y, th = float(car["x"]), float(car["y"]), float(car["heading"])
-        self.car.position = (x, y, 0.0)
-        self.car.wxyz = yaw(th)
+        if (x, y, th) != self._pose:     # viser's setters compare arrays: skip when unchanged
+            self.car.position = (x, y, 0.0)
+            self.car.wxyz = yaw(th)
+            self._pose = (x, y, th)
         method = st.get("method", "")
-        self.car_label.text = f"learner: {METHOD_NAMES.get(method, method)}"
+        label = f"learner: {METHOD_NAMES.get(method, method)}"
+        if label != self._label:
+            self.car_label.text = self._label = label
         trail = st.get("trail") or []
         n = len(trail)
         if n != self._trail_len:
@@ -251,7 +270,7 @@ class BenchView(SceneView):
         if failed:
             self.cross.position = (x, y, 0.0)
         self.cross.visible = failed
-        self.status.content = self.title(snap)
+        self.show_status(snap)
 
 
 class WindView(SceneView):
@@ -390,7 +409,7 @@ class WindView(SceneView):
                 pts = np.stack([xs, ys, np.full(len(h), z)], 1).astype(np.float32)
                 handle.points = polyline_segments(pts)
             self._hist_len = n
-        self.status.content = self.title(snap)
+        self.show_status(snap)
 
 
 VIEWS: dict[str, type[SceneView]] = {v.sim_id: v for v in (BenchView, WindView)}
