@@ -23,7 +23,7 @@ import torch
 from . import bench_world as bw
 from .learn import ddpm
 from .learn.cvae import CVAEConfig, NumpyCVAE, train_cvae
-from .learn.dagger import aggregate, dagger
+from .learn.dagger import aggregate, beta, dagger, dagger_loop
 from .learn.gmm import MDNConfig, NumpyMDN, train_mdn
 from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
 
@@ -253,7 +253,8 @@ class TrainConfig:
 
 
 def _beta(rounds):
-    return lambda i: max(0.0, 1.0 - i / max(1, rounds // 2))
+    """Linear β reaching 0 halfway through ``rounds``."""
+    return lambda i: beta(i, max(1, rounds // 2))
 
 
 def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict:
@@ -291,17 +292,25 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     # Diffusion + DAgger: the diffusion policy drives, a queried demonstrator labels the states
     # with the chunk of positions it would drive from there; retrain on the aggregate.
     data = (Oj, Cj)
-    learner = eps
-    for i in range(1, cfg.chunk_dagger_rounds + 1):
-        progress("diffusion_dagger", i - 1, cfg.chunk_dagger_rounds)
-        b = _beta(2 * cfg.chunk_dagger_rounds)(i)
+    rounds = cfg.chunk_dagger_rounds
+
+    def collect_round(learner, b, i):
+        if i == 0:
+            return None            # the diffusion policy above is round 0, trained on (Oj, Cj)
+        progress("diffusion_dagger", i - 1, rounds)
         pol = MixedChunkPolicy(diffusion_policy(learner, cfg.ddim_steps, cfg.n_exec), b)
         noise = rng.uniform(0.0, 0.15, cfg.dagger_episodes)
         st = drive(pol, cfg.dagger_episodes, noise, int(rng.integers(2**31)), record=True).states
-        data = aggregate(data, (jitter(bw.observe(*st.T), rng, 1, cfg),
-                                bw.expert_chunk(query(len(st)), *st.T)))
-        last = i == cfg.chunk_dagger_rounds
-        learner = ddpm.train_eps_net(data[1], data[0], cfg.eps if last else cfg.eps_round)
+        return (jitter(bw.observe(*st.T), rng, 1, cfg), bw.expert_chunk(query(len(st)), *st.T))
+
+    def refit(new, learner, i):
+        nonlocal data
+        if new is None:
+            return eps
+        data = aggregate(data, new)
+        return ddpm.train_eps_net(data[1], data[0], cfg.eps if i == rounds else cfg.eps_round)
+
+    learner = dagger_loop(collect_round, refit, rounds, _beta(2 * rounds))
     models["diffusion_dagger"] = {"kind": "diffusion", "weights": learner}
     progress("diffusion_dagger", cfg.chunk_dagger_rounds, cfg.chunk_dagger_rounds)
     return models

@@ -10,6 +10,10 @@ Everything here is environment-agnostic. A sim supplies three callables:
 * ``fit_fn(states, labels, warm_start_policy | None) → policy``: supervised learning
   (see ``bc.py``); a policy is again ``states → actions``.
 
+``dagger_loop`` is the loop itself, shared by every DAgger here (this module's ``dagger``, the
+teacher–student distillation in ``distill.py`` and the bench's chunk policies): each caller
+brings its own collection and its own fit.
+
 Conventions follow the ``imitation`` library: round 0 (β = 1) is behaviour cloning on the
 expert's own states; in later rounds the collector executes the learner with probability
 1 − β per step, but always stores the expert's action as the label.
@@ -78,6 +82,24 @@ class DaggerRound:
     extra: dict = field(default_factory=dict)
 
 
+def dagger_loop(collect_round: Callable[[object, float, int], object],
+                refit: Callable[[object, object, int], object], rounds: int,
+                beta_fn: Callable[[int], float],
+                on_round: Callable[[int, object, float, object], None] | None = None):
+    """The DAgger loop: round 0 collects with the expert alone (β = 1, no learner yet), round
+    i ≥ 1 with β_i and the current learner; after each collection ``refit(new, learner, i)``
+    aggregates the new data and refits. ``collect_round(learner | None, β, i) → new data``;
+    ``on_round(i, learner, β, new)`` after every fit. Returns the final learner."""
+    learner = None
+    for i in range(rounds + 1):
+        b = 1.0 if i == 0 else beta_fn(i)
+        new = collect_round(learner, b, i)
+        learner = refit(new, learner, i)
+        if on_round:
+            on_round(i, learner, b, new)
+    return learner
+
+
 def dagger(rollout_fn: RolloutFn, expert_fn: Policy, fit_fn: FitFn, rounds: int, *,
            demos: tuple[np.ndarray, np.ndarray] | None = None,
            beta_fn: Callable[[int], float] = beta,
@@ -92,18 +114,23 @@ def dagger(rollout_fn: RolloutFn, expert_fn: Policy, fit_fn: FitFn, rounds: int,
     can keep the BC policy or record learning curves.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
-    new = demos if demos is not None else collect(rollout_fn, expert_fn, expert_fn, rng)
-    data = aggregate(None, new)
-    policy = bc(*data, fit_fn)
-    history = [DaggerRound(0, 1.0, len(new[0]), len(data[0]))]
-    if on_round:
-        on_round(0, policy, history[-1])
-    for i in range(1, rounds + 1):
-        b = beta_fn(i)
-        new = collect(rollout_fn, mixture(policy, expert_fn, b, rng), expert_fn, rng)
+    data: tuple[np.ndarray, np.ndarray] | None = None
+    history: list[DaggerRound] = []
+
+    def collect_round(policy, b: float, i: int):
+        if i == 0:
+            return demos if demos is not None else collect(rollout_fn, expert_fn, expert_fn, rng)
+        return collect(rollout_fn, mixture(policy, expert_fn, b, rng), expert_fn, rng)
+
+    def refit(new, policy, i: int):
+        nonlocal data
         data = aggregate(data, new)
-        policy = fit_fn(*data, policy)
+        return bc(*data, fit_fn) if policy is None else fit_fn(*data, policy)
+
+    def record(i: int, policy, b: float, new) -> None:
         history.append(DaggerRound(i, b, len(new[0]), len(data[0])))
         if on_round:
             on_round(i, policy, history[-1])
+
+    policy = dagger_loop(collect_round, refit, rounds, beta_fn, record)
     return policy, history

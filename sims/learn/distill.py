@@ -18,15 +18,12 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .dagger import beta_exponential, dagger_loop
+
 #: collect(weights or None, beta, round) → (inputs (M, d_in), labels (M, d_out)) recorded on
 #: rollouts that execute the student given by ``weights`` (the teacher with prob. ``beta``;
 #: ``weights`` is None in round 0, where only the teacher drives)
 Collect = Callable[[list | None, float, int], tuple[np.ndarray, np.ndarray]]
-
-
-def beta(r: int, decay: float) -> float:
-    """DAgger's mixing coefficient for round r (exponential schedule, beta_0 = 1)."""
-    return float(decay ** r)
 
 
 class RidgeStudent:
@@ -60,15 +57,18 @@ class RidgeStudent:
 
 def dagger_distill(collect: Collect, student: RidgeStudent, rounds: int, decay: float,
                    progress: Callable[[int, int], None] | None = None) -> list[list]:
-    """Train a student by DAgger against a queryable teacher; return its weights after every
-    round (index 0 = the behaviour-cloning student, -1 = the final DAgger student)."""
+    """Train a student by DAgger against a queryable teacher (β_r = decayʳ); return its weights
+    after every round (index 0 = the behaviour-cloning student, -1 = the final DAgger one)."""
     history: list[list] = []
-    weights = None
-    for r in range(rounds + 1):
-        X, Y = collect(weights, beta(r, decay), r)
-        student.add(X, Y)  # aggregate: every earlier round's pairs stay in D
-        weights = student.fit()
+
+    def refit(new, weights, r: int):
+        student.add(*new)  # aggregate: every earlier round's pairs stay in D
+        return student.fit()
+
+    def record(r: int, weights, b: float, new) -> None:
         history.append(weights)
         if progress:
             progress(r + 1, rounds + 1)
+
+    dagger_loop(collect, refit, rounds, lambda r: beta_exponential(r, decay), record)
     return history
