@@ -35,7 +35,6 @@ SEED_CANDIDATES = [
     Path(os.environ["LECTURE_SEED"]) if os.environ.get("LECTURE_SEED") else None,
     ROOT / "seed" / SEED_NAME,
     ROOT.parent / "shared" / "seed" / SEED_NAME,  # where CI and the dev machines keep it
-    Path("/work/shared/seed") / SEED_NAME,
 ]
 RUN = 12  # no run of this many consecutive words may be shared with the seed
 
