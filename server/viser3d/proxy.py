@@ -118,6 +118,16 @@ def same_origin(origin: str | None, host: str | None) -> bool:
     return parts.scheme in ("http", "https") and parts.netloc.lower() == host.lower()
 
 
+@router.get("/api/view3d")
+async def view3d_status(request: Request) -> dict:
+    """Whether this server offers 3-D views (SPEC §9), and if not, why. A view itself is asked
+    for over the sim's socket: the command ``view3d`` answers with its private address."""
+    from .scenes import VIEWS
+    hub = _hub(request.app)
+    return {"available": hub is not None, "reason": None if hub is not None else _off_reason(request.app),
+            "sims": sorted(VIEWS)}
+
+
 @router.get("/viser", include_in_schema=False)
 @router.get("/viser/", include_in_schema=False)
 async def viser_root(request: Request) -> JSONResponse:

@@ -122,3 +122,59 @@ def test_the_wind_scene_renders_robot_teacher_and_both_winds(live, chromium, loo
         assert field > 0.002, "the wind field is missing"
     finally:
         loop(w.close())
+
+
+CONTROL_PAGE = """
+async (simId) => {
+  const { mountView3D, offers3D } = await import("/static/js/view3d.js");
+  const host = document.createElement("div");
+  host.id = "v3d-host";
+  document.body.prepend(host);
+  const ws = new WebSocket(`ws://${location.host}/ws/sims/${simId}`);
+  await new Promise((ok) => ws.addEventListener("message", function once(ev) {
+    const m = JSON.parse(ev.data);
+    if (m.type !== "ready") return;
+    ws.removeEventListener("message", once);
+    window.__offers = offers3D(m.manifest);
+    const v = mountView3D(host, { send: (msg) => ws.send(JSON.stringify(msg)) });
+    ws.addEventListener("message", (e) => {
+      const x = JSON.parse(e.data);
+      if (x.type === "result" && x.name === "view3d") v.onResult(x.data);
+      if (x.type === "error") v.onError(x.message);
+    });
+    ok();
+  }));
+}
+"""
+
+
+def test_the_view_in_3d_control_opens_the_scene_in_the_page(live, chromium):
+    context = chromium.new_context(viewport={"width": 1100, "height": 900})
+    page = context.new_page()
+    page.goto(f"{live.base}/")
+    page.evaluate(CONTROL_PAGE, "bench")
+    assert page.evaluate("window.__offers") is True
+    page.click("#v3d-host .view3d-open")
+    frame_el = page.wait_for_selector("#v3d-host iframe.view3d-iframe", timeout=20_000)
+    assert frame_el.get_attribute("src").startswith("/viser/")
+    frame = frame_el.content_frame()
+    frame.wait_for_selector("canvas", timeout=30_000)
+    assert "follows this simulation" in page.inner_text("#v3d-host .view3d-note")
+    context.close()
+
+
+def test_without_viser_the_control_says_why(tmp_path, chromium):
+    from tests.viser.conftest import make_app, serve
+    live, stop = serve(make_app(tmp_path, viser=False))
+    try:
+        context = chromium.new_context()
+        page = context.new_page()
+        page.goto(f"{live.base}/")
+        page.evaluate(CONTROL_PAGE, "bench")
+        page.wait_for_function(
+            "document.querySelector('#v3d-host .view3d').dataset.state === 'absent'")
+        assert page.is_disabled("#v3d-host .view3d-open")
+        assert "--no-viser" in page.inner_text("#v3d-host .view3d-note")
+        context.close()
+    finally:
+        stop()
