@@ -217,9 +217,9 @@ EPISODES = 12          # policy episodes per round (the expert's demonstrations:
 EXPERT_GAIN, EXPERT_NOISE = -0.5, 0.05
 POLICY_NOISE = 0.1
 START = (0.0, 0.3)     # the policy's (k, c): drifts right, off the platform
-ROUNDS = 40
+ROUNDS = 25
 D_STEPS, D_RIDGE, D_MAX_STEP = 6, 1e-2, 5.0
-PG_LR, PG_MAX_STEP = 0.03, 0.1
+PG_LR, PG_MAX_STEP = 0.04, 0.15
 #: the policy must end within this fraction of its starting distance to the expert's (k, c)
 CLOSE_FRACTION = 0.5
 #: ... and last this share of the horizon, averaged over the last five rounds
@@ -347,6 +347,12 @@ def adversarial(call, ctx: Context) -> Verdict:
              f"{HORIZON} steps and its mean reward per step was {fmt(reward, 2)} (last five "
              f"rounds).")
     survived = steps >= SURVIVE_FRACTION * HORIZON
+    accuracy = float(np.mean(hist["accuracy"]))
+    if accuracy < 0.35:
+        raise Wrong(story + f" Your discriminator's accuracy averaged {fmt(accuracy, 2)}, far below "
+                            f"a coin flip: it scores the expert's pairs near 0 and the policy's "
+                            f"near 1, so the reward pays the policy for looking *unlike* the "
+                            f"expert. GAIL's convention is expert = 1.")
     if late <= CLOSE_FRACTION * start and survived:
         return Verdict(1, story + " Every step survived earned a positive reward, so staying on "
                                   "the platform paid, and fooling the discriminator taught the "

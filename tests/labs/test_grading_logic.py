@@ -215,10 +215,12 @@ def test_gail_outcome_shows_what_each_reward_taught(labs, fake):
     """The plot data a student sees: the reference's policy lasts the episodes and closes on
     the expert; log D's walks off within a few steps; the starter's does neither."""
     lab = labs.get("gail-reward")
+    rounds = len(ref_rounds := grade(lab, source("gail-reward", "reference.py"), fake).outcome["rounds"])
+    assert rounds >= 20 and ref_rounds == list(range(1, rounds + 1))
     ref = grade(lab, source("gail-reward", "reference.py"), fake).outcome
-    assert ref["kind"] == "gail" and len(ref["rounds"]) == 40 and ref["horizon"] == 20
-    assert len(ref["accuracy"]) == len(ref["reward"]) == len(ref["steps"]) == 40
-    assert len(ref["distance"]) == 41
+    assert ref["kind"] == "gail" and len(ref["rounds"]) == rounds and ref["horizon"] == 20
+    assert len(ref["accuracy"]) == len(ref["reward"]) == len(ref["steps"]) == rounds
+    assert len(ref["distance"]) == rounds + 1
     assert ref["accuracy"][0] > 0.9 and _late(ref, "accuracy") < 0.85
     assert _late(ref, "steps") >= 18 and _late(ref, "distance") < 0.5 * ref["distance"][0]
     assert min(ref["reward"]) >= 0
