@@ -21,9 +21,12 @@ def _declared(path: Path) -> list[tuple[int, str, str]]:
         if not (isinstance(node, ast.ClassDef)
                 and any(isinstance(b, ast.Name) and b.id == "Sim" for b in node.bases)):
             continue
-        attrs = {t.id: stmt.value.value for stmt in node.body if isinstance(stmt, ast.Assign)
-                 and isinstance(stmt.value, ast.Constant)
-                 for t in stmt.targets if isinstance(t, ast.Name)}
+        attrs = {}
+        for stmt in node.body:
+            targets = stmt.targets if isinstance(stmt, ast.Assign) else \
+                [stmt.target] if isinstance(stmt, ast.AnnAssign) else []
+            if isinstance(getattr(stmt, "value", None), ast.Constant):
+                attrs.update({t.id: stmt.value.value for t in targets if isinstance(t, ast.Name)})
         if isinstance(attrs.get("id"), str) and isinstance(attrs.get("chapter"), int):
             out.append((attrs["chapter"], attrs["id"], node.name))
     return out
