@@ -10,7 +10,8 @@
 Modules: ``sandbox`` (the trusted parent: Grader, Session), ``zygote`` (the forking process),
 ``layers`` and ``seccomp`` (the child's confinement), ``child`` (the child's request loop),
 ``protocol`` (length-framed, size-capped JSON; never pickle), ``selftest`` (start-up probes),
-``limits`` (the frozen Limits dataclass).
+``procview`` (the parent's /proc view of a child), ``limits`` (the frozen Limits dataclass: the
+one owner of every limit, also rebuilt by the child from the same values).
 
 Choices worth knowing:
 
@@ -30,6 +31,13 @@ Choices worth knowing:
 * As root, the zygote enters one empty net + ipc namespace that all children share (a network
   namespace per child costs ~2 ms of kernel CPU); seccomp leaves children no way to use a
   shared namespace to meet. Mount and user namespaces are per child.
+* The parent's own work is bounded too: a call's reply may be about as large as its request
+  (``Limits.reply_bytes``), decoding counts values and containers as it goes and stops past
+  ``reply_values`` / ``reply_containers``, the parent CPU spent decoding is charged to the
+  submission (``Session.decode_seconds``), and a reply trickled a byte at a time is read with
+  back-off rather than one system call per byte.
+* Calls that name another process are allowed on oneself only; futexes are private only;
+  sysinfo and capget are refused; each child has its own UTS namespace (host name "sandbox").
 * Required layers (else refuse, unless dev_mode): closed fds, setsid, uid drop, rlimits,
   no_new_privs, Landlock, seccomp, single-threaded zygote. Namespaces and the empty root are
   defence in depth and may be absent (e.g. in a container); status() lists what is active.
