@@ -17,7 +17,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 #: connections + requests in progress before new requests get 503, and the idle timeout of a
 #: kept-alive connection: a few hundred students each with a sim stream fit well inside
-MAX_CONNECTIONS = 1000
+MAX_CONNECTIONS = 2000
 KEEP_ALIVE_SECONDS = 5
 #: the descriptors the server asks for at start-up (soft limit, up to the hard one), so
 #: MAX_CONNECTIONS sockets cannot exhaust the descriptors the database and grader need
