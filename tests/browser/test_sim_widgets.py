@@ -45,6 +45,11 @@ def _ready(page, sim: str):
     return widget, canvas
 
 
+def _served(page, live_server: str, sim: str) -> dict:
+    """The manifest the server publishes (the sim's own, plus any server commands)."""
+    return {m["id"]: m for m in page.request.get(f"{live_server}/api/sims").json()}[sim]
+
+
 def _changes(page, sim: str, before: int, timeout: int = 20_000) -> None:
     """Wait until the canvas differs from the fingerprint ``before``."""
     page.wait_for_function(
@@ -63,7 +68,7 @@ def _pause(widget) -> None:
 def test_widget_draws_runs_and_shows_its_evaluate_table(page, live_server, chapter, sim, toggle):
     page.goto(f"{live_server}/chapters/{chapter}")
     widget, canvas = _ready(page, sim)
-    manifest = sims.load(sim).manifest()
+    manifest = _served(page, live_server, sim)
 
     if toggle:  # a choice control: click its label, as a student would
         radio = widget.locator(f'.segmented input[value="{toggle}"]')
@@ -77,7 +82,7 @@ def test_widget_draws_runs_and_shows_its_evaluate_table(page, live_server, chapt
     _pause(widget)
 
     for name, spec in manifest["commands"].items():
-        if name == "evaluate":
+        if name == "evaluate" or spec.get("server"):   # server commands open other views
             continue
         shot = canvas.evaluate(FINGERPRINT)
         button = widget.locator(f'button[data-command="{name}"]')
@@ -102,7 +107,9 @@ def test_the_widget_renders_exactly_its_manifest(page, live_server, chapter, sim
     """Labels, command buttons, evaluate's label and the choices' names: one source."""
     page.goto(f"{live_server}/chapters/{chapter}")
     widget, _ = _ready(page, sim)
-    manifest = sims.load(sim).manifest()
+    manifest = _served(page, live_server, sim)
+    assert {k: v for k, v in manifest.items() if k != "commands"} == {
+        k: v for k, v in sims.load(sim).manifest().items() if k != "commands"}
     buttons = widget.locator("button[data-command]")
     expected = [(n, c["label"]) for n, c in manifest["commands"].items() if n != "evaluate"]
     assert [(b.get_attribute("data-command"), b.inner_text().strip())
