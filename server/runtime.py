@@ -15,6 +15,8 @@ from typing import Any, Callable
 from sims.base import Sim
 from sims.cache import ModelCache
 
+from .sessions import manifest_with
+
 log = logging.getLogger("lecture.runtime")
 
 Listener = Callable[[str, int, int], None]
@@ -55,9 +57,7 @@ class SimRuntime:
 
     def manifest(self, sim_id: str) -> dict:
         """A sim's manifest with the server commands registered for it."""
-        m = self.sims[sim_id].manifest()
-        m["commands"].update({n: c.spec() for n, c in self.server_commands.get(sim_id, {}).items()})
-        return m
+        return manifest_with(self.sims[sim_id], self.server_commands.get(sim_id))
 
     # ---- status ---------------------------------------------------------------------------
     def status(self) -> dict[str, str]:

@@ -63,6 +63,13 @@ class ServerCommand:
                 "with_params": False, "returns_state": False, "server": True}
 
 
+def manifest_with(sim_cls: type[Sim], server_commands: dict[str, ServerCommand] | None) -> dict:
+    """A sim's manifest plus the server's own commands for it (``server: true``)."""
+    m = sim_cls.manifest()
+    m["commands"].update({name: c.spec() for name, c in (server_commands or {}).items()})
+    return m
+
+
 class SimSession:
     def __init__(self, ws: WebSocket, sim_cls: type[Sim], models_for: Callable[..., Awaitable[Any]],
                  on_run: Callable[[], Awaitable[None]] | None = None,
@@ -90,10 +97,7 @@ class SimSession:
 
     # ---- the manifest and the observers ---------------------------------------------------
     def manifest(self) -> dict:
-        """The sim's manifest plus the server's own commands for it."""
-        m = self.sim_cls.manifest()
-        m["commands"].update({name: c.spec() for name, c in self.server_commands.items()})
-        return m
+        return manifest_with(self.sim_cls, self.server_commands)
 
     def command_names(self) -> list[str]:
         return [*self.sim_cls.command_names(), *self.server_commands]
