@@ -17,6 +17,7 @@ from sims.cache import ModelCache
 
 from . import viser3d
 from .db import Database
+from .queue import shared
 from .routers import apidocs, chapters, health, instructor, labs, pages, quizzes, students
 from .routers import sims as sims_router
 from .ratelimit import MemoryRateLimiter
@@ -90,9 +91,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   f"(or open /?join={app.state.join_code})", flush=True)
         _start_grader(app, settings)
         viser3d.start(app, settings)  # 3-D scenes (SPEC §9); off with --no-viser
+        shared.setup(app, settings)   # PostgreSQL: limits, tokens, live panel, queue (SPEC §11)
         if settings.train_on_startup:
             app.state.runtime.ensure_all()  # in the background: start-up never waits
         yield
+        shared.teardown(app)
         viser3d.stop(app)
         app.state.runtime.shutdown()
         if app.state.grader is not None:

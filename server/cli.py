@@ -58,9 +58,13 @@ def _serve(args: argparse.Namespace) -> int:
         logging.getLogger("lecture").warning(
             "!!! --dev-grader: student code may run WITHOUT the full sandbox. Never use this "
             "for a class. !!!")
+    if args.grading == "queue" and not (args.database_url or "").startswith("postgresql"):
+        raise SystemExit("lecture: --grading queue needs the database every process shares: "
+                         "add --database-url postgresql+psycopg://user@host/dbname")
     settings = Settings(data_dir=Path(args.data_dir), class_mode=args.class_mode,
                         viser=not args.no_viser, dev_grader=args.dev_grader,
-                        train_on_startup=not args.no_train)
+                        train_on_startup=not args.no_train, grading=args.grading,
+                        database_url=_database_url(args.database_url), node=args.node)
     print(f"Lecture at http://{args.host}:{args.port}/  (API docs at /docs)", flush=True)
     _raise_open_files()
     for name in ("uvicorn.access", "uvicorn.error"):
@@ -69,6 +73,25 @@ def _serve(args: argparse.Namespace) -> int:
                 ws_max_size=1024 * 1024, limit_concurrency=MAX_CONNECTIONS,
                 timeout_keep_alive=KEEP_ALIVE_SECONDS, h11_max_incomplete_event_size=16 * 1024)
     return 0
+
+
+def _database_url(url: str | None) -> str | None:
+    if url is None:
+        return None
+    from .db import check_url
+    try:
+        return check_url(url)
+    except ValueError as e:
+        raise SystemExit(f"lecture: --database-url: {e}") from None
+
+
+def _grade_worker(args: argparse.Namespace) -> int:
+    from .queue.worker import run
+    if args.dev_grader:
+        logging.getLogger("lecture").warning(
+            "!!! --dev-grader: student code may run WITHOUT the full sandbox. !!!")
+    return run(_database_url(args.database_url), threads=args.jobs, name=args.name,
+               dev_grader=args.dev_grader)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -130,7 +153,24 @@ def main(argv: list[str] | None = None) -> int:
                    help="DANGEROUS: grade even if sandbox layers are missing")
     s.add_argument("--no-train", action="store_true",
                    help="do not train missing models at start-up (they train on first use)")
+    s.add_argument("--database-url", metavar="URL",
+                   help="shared database of several processes, postgresql+psycopg://user@host/db "
+                        "(default: SQLite in the data dir)")
+    s.add_argument("--grading", choices=("local", "queue"), default="local",
+                   help="local: grade in this process; queue: via the database, graded by "
+                        "`lecture grade-worker` processes")
+    s.add_argument("--node", metavar="NAME",
+                   help="this process's name behind a load balancer (see docs/deploy.md)")
     s.set_defaults(func=_serve)
+
+    w = sub.add_parser("grade-worker", help="grade submissions queued in a shared database")
+    w.add_argument("--database-url", metavar="URL", required=True,
+                   help="the database the `lecture serve --grading queue` processes use")
+    w.add_argument("--jobs", type=int, default=2, help="submissions graded at once (default 2)")
+    w.add_argument("--name", help="this worker's name (default: worker-<host>-<pid>)")
+    w.add_argument("--dev-grader", action="store_true",
+                   help="DANGEROUS: grade even if sandbox layers are missing")
+    w.set_defaults(func=_grade_worker)
 
     g = sub.add_parser("grade", help="grade a lab file through the sandbox")
     g.add_argument("lab_id")

@@ -1,4 +1,5 @@
-"""Storage: SQLAlchemy 2 models and the engine (SQLite in WAL mode by default).
+"""Storage: SQLAlchemy 2 models and the engine (SQLite in WAL mode by default, or PostgreSQL
+shared by several processes: SPEC §11).
 
 The schema is owned by the Alembic migrations in ``server/migrations``: ``Database.init()``
 upgrades the database to the newest revision at start-up (a data dir made by an older server
@@ -6,6 +7,7 @@ is migrated in place and keeps its data). A model change needs a new revision th
 """
 from __future__ import annotations
 
+import os
 import secrets
 from datetime import datetime, timezone
 from typing import Any, Iterator
@@ -93,6 +95,32 @@ class Submission(Base):
     __table_args__ = (Index("ix_submissions_lab_student", "lab_id", "student_id"),)
 
 
+#: connections each process keeps open to PostgreSQL
+POOL_SIZE = int(os.environ.get("LECTURE_DB_POOL_SIZE", "10"))
+#: connections over POOL_SIZE (closed again when idle); -1: no bound. Bounded below the app's
+#: worker threads, a busy process could have every thread wait for a connection another holds
+POOL_OVERFLOW = int(os.environ.get("LECTURE_DB_POOL_OVERFLOW", "-1"))
+#: the advisory lock (any fixed number) held while one process migrates a shared database
+MIGRATION_LOCK = 7_243_001
+
+
+def check_url(url: str) -> str:
+    """A database URL the server can use, or ValueError saying what to give instead."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        raise ValueError(f"{url!r} is not a database URL; give sqlite:///path/lecture.db or "
+                         f"postgresql+psycopg://user:password@host:5432/dbname") from None
+    if parsed.get_backend_name() not in ("sqlite", "postgresql"):
+        raise ValueError(f"the database must be SQLite or PostgreSQL, not "
+                         f"{parsed.get_backend_name()!r}")
+    if parsed.get_backend_name() == "postgresql" and parsed.get_driver_name() != "psycopg":
+        raise ValueError("for PostgreSQL use the psycopg 3 driver: postgresql+psycopg://...")
+    return url
+
+
 class Database:
     """The engine and session factory; ``init()`` migrates the schema to the newest revision."""
 
@@ -101,6 +129,11 @@ class Database:
         kwargs: dict[str, Any] = {}
         if url.startswith("sqlite"):
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
+        elif url.startswith("postgresql"):
+            # several processes share one server: each keeps a small pool (SPEC §11), checked
+            # before use so a restarted PostgreSQL costs one retry, not a failed request
+            kwargs.update(pool_size=POOL_SIZE, max_overflow=POOL_OVERFLOW, pool_timeout=30,
+                          pool_pre_ping=True, pool_recycle=1800)
         self.engine = create_engine(url, **kwargs)
         if url.startswith("sqlite"):
             @event.listens_for(self.engine, "connect")
@@ -114,7 +147,17 @@ class Database:
 
     def init(self) -> None:
         from .migrations import upgrade
-        upgrade(self.engine)
+        if self.engine.dialect.name != "postgresql":
+            upgrade(self.engine)
+            return
+        # several processes may start at once: one migrates, the others wait, then find it done
+        with self.engine.connect() as conn:
+            conn.exec_driver_sql(f"SELECT pg_advisory_lock({MIGRATION_LOCK})")
+            try:
+                upgrade(self.engine)
+            finally:
+                conn.exec_driver_sql(f"SELECT pg_advisory_unlock({MIGRATION_LOCK})")
+                conn.commit()
 
     def session(self) -> Session:
         return self.sessions()
@@ -124,3 +167,8 @@ def get_db(request: Request) -> Iterator[Session]:
     """FastAPI dependency: one session per request."""
     with request.app.state.db.session() as session:
         yield session
+
+
+# the multi-process tables (grading queue, shared limits, live sessions) share this metadata,
+# so the migrations and the models are compared as one schema
+from .queue import models as _queue_models  # noqa: E402,F401

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -13,7 +14,12 @@ class Settings(BaseModel):
     data_dir: Path = Path("lecture-data")
     """holds lecture.db, models/ and instructor-token"""
     database_url: str | None = None
-    """SQLAlchemy URL; default sqlite:///<data_dir>/lecture.db (WAL)"""
+    """SQLAlchemy URL; default sqlite:///<data_dir>/lecture.db (WAL); postgresql+psycopg://…
+    shares the state of several processes (SPEC §11)"""
+    grading: Literal["local", "queue"] = "local"
+    """local: grade in this process; queue: enqueue in the database for ``lecture grade-worker``"""
+    node: str | None = None
+    """this process's name behind a balancer (its 3-D scene keys start with it); default host-pid"""
     instructor_token: str | None = Field(default_factory=lambda: os.environ.get("LECTURE_INSTRUCTOR_TOKEN"))
     """from LECTURE_INSTRUCTOR_TOKEN; generated and written to <data_dir>/instructor-token when absent"""
     class_mode: bool = False

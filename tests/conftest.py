@@ -36,15 +36,20 @@ def make_sim(model_cache):
     return make
 
 
+pytest_plugins = ["tests.multi.pg"]   # PostgreSQL: the ``database_url`` fixture (SPEC §11)
+
+
 @pytest.fixture
-def app_factory(tmp_path):
-    """``app_factory(**settings)`` → a FastAPI app on a temp data dir (no grader, no training)."""
+def app_factory(tmp_path, database_url):
+    """``app_factory(**settings)`` → a FastAPI app on a temp data dir (no grader, no training);
+    on SQLite, or on PostgreSQL where ``tests/multi/pg.py`` runs a test against both."""
     from server.app import create_app
     from server.settings import Settings
 
     def make(**overrides):
         opts = dict(data_dir=tmp_path / "data", train_on_startup=False, start_grader=False,
-                    models_dir=MODELS_DIR, instructor_token="instructor-secret-for-tests")
+                    models_dir=MODELS_DIR, instructor_token="instructor-secret-for-tests",
+                    database_url=database_url)
         opts.update(overrides)
         return create_app(Settings(**opts))
 
