@@ -115,6 +115,9 @@ async def submit(lab_id: str, body: SubmissionIn, request: Request,
     except CodeProblem as e:
         raise HTTPException(413 if e.too_large else 422,
                             e.message[0].upper() + e.message[1:]) from None
+    queue = getattr(request.app.state, "grading_queue", None)
+    if queue is not None:     # --grading queue (SPEC §11): stored, enqueued, graded by a worker
+        return await queue.submit(request, lab, body.code, student_id)
     grader = _available_or_503(request, grader)
     address = request.client.host if request.client else "unknown"
     try:
