@@ -367,7 +367,8 @@ def live(request: Request, db: Session = Depends(get_db)) -> dict:
     """Who is connected now, which sim each is running, counted per chapter."""
     state = request.app.state
     sims = state.runtime.sims
-    entries = [dict(e) for e in list(state.live_sessions.values())]
+    live_view = getattr(state, "live_view", None)    # every process's sessions (SPEC §11)
+    entries = live_view() if live_view else [dict(e) for e in list(state.live_sessions.values())]
     now_wall, now_mono = time.time(), time.monotonic()
     by_student: dict[str, list[dict]] = {}
     per_chapter: dict[int, dict] = {c.id: {"chapter": c.id, "title": c.title, "sessions": 0,
