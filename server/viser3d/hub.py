@@ -148,6 +148,9 @@ class ViserHub:
             with contextlib.redirect_stdout(io.StringIO()):
                 server.stop()
 
+    #: "<node>." behind a balancer: the key names its process, so /viser/<key> is routed there
+    key_prefix = ""
+
     # ---- rooms ----------------------------------------------------------------------------
     def open_room(self, sim_id: str, scene: dict) -> Room:
         if self.server is None:
@@ -155,7 +158,7 @@ class ViserHub:
         if sim_id not in VIEWS:
             raise ViserUnavailable(f"the {sim_id} simulation has no 3-D scene; "
                                    f"only {sorted(VIEWS)} do")
-        room = Room(key=secrets.token_urlsafe(KEY_BYTES), sim_id=sim_id, scene=scene)
+        room = Room(key=self.key_prefix + secrets.token_urlsafe(KEY_BYTES), sim_id=sim_id, scene=scene)
         with self._lock:
             self.rooms[room.key] = room
         return room
