@@ -26,7 +26,8 @@ export class SimView {
     this.runBtn = h("button", { type: "button", class: "primary", "data-action": "run" }, "Run");
     this.stepBtn = h("button", { type: "button", "data-action": "step" }, "Step");
     this.resetBtn = h("button", { type: "button", "data-action": "reset" }, "Reset");
-    this.commandBox = h("span", { class: "sim-commands" });
+    this.spacer = h("span", { class: "spacer" });
+    this.commandBtns = [];
     this.evalBtn = h("button", { type: "button", "data-action": "evaluate" }, "");
     // the phase and messages are announced; the per-frame detail (step counts) is not
     this.statusEl = h("span", { role: "status", "aria-live": "polite" });
@@ -50,8 +51,7 @@ export class SimView {
       legend,
       this.controls,
       h("div", { class: "sim-actions" }, [
-        this.runBtn, this.stepBtn, this.resetBtn, this.commandBox,
-        h("span", { class: "spacer" }), this.evalBtn,
+        this.runBtn, this.stepBtn, this.resetBtn, this.spacer, this.evalBtn,
       ]),
       this.statusLine,
       h("p", { class: "sim-keys", id: keysId }, [
@@ -74,12 +74,13 @@ export class SimView {
     this.manifest = ui.manifest;
     this.syncControls = buildControls(this.controls, ui.sim, ui.manifest.params || {}, ui.params,
                                       this.on.param, labels(ui));
+    for (const b of this.commandBtns) b.remove();
     this.commandBtns = commandButtons(ui.manifest).map((c) => {
       const b = h("button", { type: "button", "data-command": c.name, title: c.help || null }, c.label);
       b.addEventListener("click", () => this.on.command(c.name));
       return b;
     });
-    this.commandBox.replaceChildren(...this.commandBtns);
+    this.spacer.before(...this.commandBtns);     // siblings of Run, Step and Reset
     this.evalBtn.textContent = ui.manifest.evaluate?.label || "Evaluate";
     this.evalKey = null;
   }
