@@ -14,6 +14,8 @@ export class SimView {
     this.el = el;
     this.module = module;
     this.on = on;
+    /** commands answered by a control of their own (e.g. the 3-D view): no generic button */
+    this.ownControls = new Set();
     el.replaceChildren();
     el.dataset.state = "live";
     const keysId = `sim-keys-${ui.sim}`;
@@ -34,6 +36,7 @@ export class SimView {
     this.detailEl = h("span", { class: "sim-detail" });
     this.statusLine = h("p", { class: "sim-status" }, [this.statusEl, this.detailEl]);
     this.evalBox = h("div", { class: "sim-eval", hidden: "" });
+    this.extrasBox = h("div", { class: "sim-extras" });
     const legend = (module.legend || []).length
       ? h("ul", { class: "sim-legend", "aria-label": "Legend" }, module.legend.map((item) =>
           h("li", {}, [h("span", { class: "swatch", style: `background:${color(item.color)}` }), item.label])))
@@ -54,6 +57,7 @@ export class SimView {
         this.runBtn, this.stepBtn, this.resetBtn, this.spacer, this.evalBtn,
       ]),
       this.statusLine,
+      this.extrasBox,
       h("p", { class: "sim-keys", id: keysId }, [
         "Keys when focused: ", h("kbd", {}, "Space"), " run / pause · ",
         h("kbd", {}, "S"), " step · ", h("kbd", {}, "R"), " reset",
@@ -75,7 +79,7 @@ export class SimView {
     this.syncControls = buildControls(this.controls, ui.sim, ui.manifest.params || {}, ui.params,
                                       this.on.param, labels(ui));
     for (const b of this.commandBtns) b.remove();
-    this.commandBtns = commandButtons(ui.manifest).map((c) => {
+    this.commandBtns = commandButtons(ui.manifest).filter((c) => !this.ownControls.has(c.name)).map((c) => {
       const b = h("button", { type: "button", "data-command": c.name, title: c.help || null }, c.label);
       b.addEventListener("click", () => this.on.command(c.name));
       return b;

@@ -10,6 +10,7 @@ import { h, placeholder } from "./dom.js";
 import * as S from "./simstate.js";
 import { SimView } from "./simview.js";
 import { Painter, Throttle } from "./pacing.js";
+import { COMMAND as VIEW3D, mountView3D, offers3D } from "./view3d.js";
 
 export { h, placeholder };
 
@@ -54,6 +55,7 @@ class SimWidget {
       param: (name, value, now) => this.param(name, value, now),
       key: (e) => this.onKey(e),
     });
+    this.mountExtras(manifest);
     this.painter = new Painter(this.view.stage, () => this.paint());
     this.setThrottle = new Throttle(SET_THROTTLE_MS, () => this.act(S.flushSet));
     this.resizeObs = new ResizeObserver(() => this.resize());
@@ -61,14 +63,28 @@ class SimWidget {
     this.resize();
     this.socket = new SimSocket(manifest.id, { onState: (s, i) => this.onConn(s, i) });
     this.socket
-      .on("ready", (m) => { this.socket.clearQueue(); this.act(S.ready, m); })
+      .on("ready", (m) => {
+        this.socket.clearQueue();
+        if (m.manifest) this.mountExtras(m.manifest);
+        this.act(S.ready, m);
+      })
       .on("frame", (m) => this.act(S.frame, m))
       .on("done", (m) => this.act(S.done, m))
       .on("progress", (m) => this.act(S.progress, m))
-      .on("result", (m) => this.act(S.result, m))
-      .on("error", (m) => this.act(S.error, m));
+      .on("result", (m) => (m.name === VIEW3D && this.view3d ? this.view3d.onResult(m.data)
+                                                              : this.act(S.result, m)))
+      .on("error", (m) => (this.view3d?.pending && S.COMMAND_ERRORS.includes(m.code)
+        ? this.view3d.onError(m.message) : this.act(S.error, m)));
     this.socket.connect();
     this.render();
+  }
+
+  /** Server commands with a control of their own (the 3-D view, static/js/view3d.js). */
+  mountExtras(manifest) {
+    if (this.view3d || !offers3D(manifest)) return;
+    this.view.ownControls.add(VIEW3D);
+    this.view.build(this.ui);
+    this.view3d = mountView3D(this.view.extrasBox, { send: (msg) => this.socket.send(msg) });
   }
 
   /** Apply a transition, send what it asks for, and repaint. */

@@ -111,7 +111,11 @@ def test_the_widget_renders_exactly_its_manifest(page, live_server, chapter, sim
     assert {k: v for k, v in manifest.items() if k != "commands"} == {
         k: v for k, v in sims.load(sim).manifest().items() if k != "commands"}
     buttons = widget.locator("button[data-command]")
-    expected = [(n, c["label"]) for n, c in manifest["commands"].items() if n != "evaluate"]
+    # the 3-D view (a server command) has a control of its own (static/js/view3d.js)
+    own = {"view3d"} & set(manifest["commands"])
+    expect(widget.locator(".view3d-open")).to_have_count(len(own))
+    expected = [(n, c["label"]) for n, c in manifest["commands"].items()
+                if n != "evaluate" and n not in own]
     assert [(b.get_attribute("data-command"), b.inner_text().strip())
             for b in buttons.all()] == expected
     expect(widget.locator('button[data-action="evaluate"]')).to_have_text(
