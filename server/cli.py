@@ -19,6 +19,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 #: kept-alive connection: a few hundred students each with a sim stream fit well inside
 MAX_CONNECTIONS = 2000
 KEEP_ALIVE_SECONDS = 5
+#: how long SIGTERM waits for requests in flight (a queued grade: its wait plus its run)
+DRAIN_SECONDS = 30
 #: the descriptors the server asks for at start-up (soft limit, up to the hard one), so
 #: MAX_CONNECTIONS sockets cannot exhaust the descriptors the database and grader need
 OPEN_FILES = 8192
@@ -64,14 +66,20 @@ def _serve(args: argparse.Namespace) -> int:
     settings = Settings(data_dir=Path(args.data_dir), class_mode=args.class_mode,
                         viser=not args.no_viser, dev_grader=args.dev_grader,
                         train_on_startup=not args.no_train, grading=args.grading,
-                        database_url=_database_url(args.database_url), node=args.node)
+                        database_url=_database_url(args.database_url), node=args.node,
+                        forwarded_allow_ips=args.forwarded_allow_ips or None)
     print(f"Lecture at http://{args.host}:{args.port}/  (API docs at /docs)", flush=True)
     _raise_open_files()
     for name in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(name).addFilter(_RedactTokens())
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
                 ws_max_size=1024 * 1024, limit_concurrency=MAX_CONNECTIONS,
-                timeout_keep_alive=KEEP_ALIVE_SECONDS, h11_max_incomplete_event_size=16 * 1024)
+                timeout_keep_alive=KEEP_ALIVE_SECONDS, h11_max_incomplete_event_size=16 * 1024,
+                # X-Forwarded-For names the client only when a trusted proxy sent it
+                proxy_headers=settings.forwarded_allow_ips is not None,
+                forwarded_allow_ips=settings.forwarded_allow_ips,
+                # on SIGTERM: stop accepting, let in-flight grades finish and be stored, then exit
+                timeout_graceful_shutdown=DRAIN_SECONDS)
     return 0
 
 
@@ -153,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="DANGEROUS: grade even if sandbox layers are missing")
     s.add_argument("--no-train", action="store_true",
                    help="do not train missing models at start-up (they train on first use)")
+    s.add_argument("--forwarded-allow-ips", metavar="ADDRESSES",
+                   help="proxies (e.g. the load balancer: 10.0.0.5,10.0.1.0/24) whose "
+                        "X-Forwarded-For names the client; default: trust no proxy")
     s.add_argument("--database-url", metavar="URL",
                    help="shared database of several processes, postgresql+psycopg://user@host/db "
                         "(default: SQLite in the data dir)")

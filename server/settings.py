@@ -30,6 +30,15 @@ class Settings(BaseModel):
     """LOUD development switch: grade even when sandbox layers are missing"""
     rate_limit_per_minute: int = 30
     """lab submissions per student per minute"""
+    grading_per_address: int = Field(default_factory=lambda: int(os.environ.get("LECTURE_GRADING_PER_ADDRESS", "300")))
+    """lab submissions in flight per client address (from LECTURE_GRADING_PER_ADDRESS); a class
+    behind one NAT address shares it, so the default fits 300 students (one each in flight)"""
+    grading_address_seconds: float = Field(default_factory=lambda: float(os.environ.get("LECTURE_GRADING_ADDRESS_SECONDS", "6000")))
+    """wall-clock seconds of grading per client address per minute (from
+    LECTURE_GRADING_ADDRESS_SECONDS); default 300 students × their own 20 s"""
+    forwarded_allow_ips: str | None = None
+    """proxies trusted to set X-Forwarded-For (comma-separated addresses or networks, "*" for
+    any); None: the peer's own address is the client's (``lecture serve --forwarded-allow-ips``)"""
     register_limit: str = Field(default_factory=lambda: os.environ.get("LECTURE_REGISTER_LIMIT", "300/minute"))
     """student creation per client address (a burst, refilled over the period; "0/minute" = off);
     from LECTURE_REGISTER_LIMIT. A whole class behind one NAT address shares it."""
