@@ -208,8 +208,12 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
         timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
 
     signal.set_wakeup_fd(-1)
-    for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    for sig in (signal.SIGCHLD, signal.SIGHUP):
         signal.signal(sig, signal.SIG_DFL)
+    # a service manager's SIGTERM to every process is for the server, which drains in-flight
+    # grades first; the parent ends a child with SIGKILL (and so does the zygote's death)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
 
     step("fds", lambda: _setup_fds(req_fd, resp_fd))
     step("setsid", os.setsid)

@@ -109,7 +109,10 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     os.set_blocking(wake_w, False)
     signal.set_wakeup_fd(wake_w)
     signal.signal(signal.SIGCHLD, lambda *_: None)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server's Ctrl-C is for the server
+    # the server's Ctrl-C, or a service manager's SIGTERM to every process, is for the server:
+    # it drains in-flight grades, then closes the control socket, which ends this loop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": _vm_size(),
                  "threads": len(os.listdir("/proc/self/task")), "landlock_abi": layers.landlock_abi(),

@@ -4,8 +4,11 @@ Grading blocks on a sandboxed child (up to its wall-clock limit) and does numpy 
 parent, so it runs on a few grading threads, never on the event loop. What keeps one client
 from starving the others:
 
-* one submission in flight per student, and at most ``per_address`` per source address (so
-  many free accounts from one machine hold no more threads than two students);
+* one submission in flight per student, and at most ``per_address`` per source address
+  (settings ``grading_per_address``; the default fits a class of 300 behind one NAT address,
+  so the per-student limits are the main guard; lower it where students have addresses of
+  their own, and set ``lecture serve --forwarded-allow-ips`` behind a load balancer so the
+  address is the client's, not the balancer's);
 * budgets over a sliding minute, per student and per address: a number of submissions, and
   the *wall-clock seconds* their grading took (a submission that sleeps to the wall clock
   costs its full five seconds, however little CPU it burns);
@@ -34,11 +37,11 @@ WINDOW_SECONDS = 60.0
 MAX_WAIT_SECONDS = 10.0
 #: how long one submission may hold a thread: the sandbox's wall clock plus the parent's work
 JOB_SECONDS = 6.0
-#: submissions in flight (running or waiting) per source address
-PER_ADDRESS = 2
+#: submissions in flight (running or waiting) per source address (a class behind one address)
+PER_ADDRESS = 300
 #: wall-clock seconds of grading per sliding minute
 STUDENT_SECONDS_PER_MINUTE = 20.0
-ADDRESS_SECONDS_PER_MINUTE = 90.0
+ADDRESS_SECONDS_PER_MINUTE = 300 * STUDENT_SECONDS_PER_MINUTE
 
 
 class Refused(Exception):

@@ -22,7 +22,7 @@ from ..grader.limits import CodeProblem
 from ..labs.driver import Runner, limits_of, new_id
 from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
 from ..labs.registry import Lab, Registry, registry
-from ..labs.service import LabService, Refused
+from ..labs.service import ADDRESS_SECONDS_PER_MINUTE, PER_ADDRESS, LabService, Refused
 
 router = APIRouter(prefix="/api", tags=["labs"])
 
@@ -44,7 +44,11 @@ def get_lab_service(request: Request) -> LabService:
             service = getattr(state, "lab_service", None)
             if service is None:
                 settings = getattr(state, "settings", None)
-                service = LabService(getattr(settings, "rate_limit_per_minute", 30))
+                service = LabService(
+                    getattr(settings, "rate_limit_per_minute", 30),
+                    per_address=getattr(settings, "grading_per_address", PER_ADDRESS),
+                    address_seconds=getattr(settings, "grading_address_seconds",
+                                            ADDRESS_SECONDS_PER_MINUTE))
                 state.lab_service = service
     return service
 

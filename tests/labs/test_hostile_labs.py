@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_forty_accounts_on_one_address_cannot_starve_an_honest_student():
     from server.labs.service import LabService, Refused
-    service = LabService(rate_limit_per_minute=100, workers=4)
+    service = LabService(rate_limit_per_minute=100, workers=4, per_address=2)
     gate = threading.Event()           # the attackers' submissions sleep until it opens
     held, refused = [], 0
     for i in range(40):
