@@ -104,9 +104,9 @@ class QueueGrading:
                                          "submissions; try again in a few seconds.",
                                     headers={"Retry-After": "5"})
             submission_id = new_id()
-            job = jobs.enqueue(s, submission_id=submission_id, lab_id=lab_id,
-                               student_id=student_id, code=code, address=address)
             try:
+                job = jobs.enqueue(s, submission_id=submission_id, lab_id=lab_id,
+                                   student_id=student_id, code=code, address=address)
                 s.commit()
             except IntegrityError:
                 s.rollback()

@@ -264,7 +264,8 @@ def shared_lab_service(db: Database, settings: Any):
             wait = self.shared_limit.hit(student_id)
             if wait is not None:
                 raise Refused(f"You have submitted {self.rate_limit} times in the last minute "
-                              f"(the limit); try again in {max(1, round(wait))} s.", wait)
+                              f"(the limit is {self.rate_limit}); try again in "
+                              f"{max(1, round(wait))} s.", wait)
             return super().admit(student_id, address)
 
     from ..labs.service import ADDRESS_SECONDS_PER_MINUTE, PER_ADDRESS

@@ -90,5 +90,5 @@ def pytest_generate_tests(metafunc):
         rel = path.relative_to(ROOT).as_posix()
     except ValueError:
         return
-    if rel in BOTH_DATABASES:
+    if rel in BOTH_DATABASES and "sqlite" not in metafunc.function.__name__:
         metafunc.parametrize("database_url", ["sqlite", "postgresql"], indirect=True)
