@@ -15,6 +15,7 @@ from typing import Any, Iterator
 from fastapi import Request
 from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
                         create_engine, event)
+from sqlalchemy.pool import NullPool
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 
@@ -129,6 +130,11 @@ class Database:
         kwargs: dict[str, Any] = {}
         if url.startswith("sqlite"):
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
+            # No pool limit: a request holds its connection across thread hops (dependencies
+            # and endpoint run on separate worker threads), so with a bounded pool a busy
+            # class deadlocks — every worker waits for a connection held by a request that
+            # waits for a worker. A SQLite connection is a cheap file handle.
+            kwargs["poolclass"] = NullPool
         elif url.startswith("postgresql"):
             # several processes share one server: each keeps a small pool (SPEC §11), checked
             # before use so a restarted PostgreSQL costs one retry, not a failed request

@@ -12,6 +12,7 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from .. import content
 from ..auth import require_instructor
@@ -87,7 +88,7 @@ async def post_roster(request: Request, db: Session = Depends(get_db)):
         raise HTTPException(422, f"The roster is not UTF-8 text (byte {e.start}); save the "
                                  f"file as CSV UTF-8 and send it again.") from None
     try:
-        imported = import_roster(db, text)
+        imported = await run_in_threadpool(import_roster, db, text)   # off the event loop
     except RosterInvalid as bad:
         lines = "; ".join(f"line {e.line}: {e.message}" for e in bad.errors[:20])
         more = f" (and {len(bad.errors) - 20} more)" if len(bad.errors) > 20 else ""

@@ -218,7 +218,9 @@ async function loadLive() {
       item = { li: h("li", {}, [name, what]), name, what };
       state.liveItems.set(s.id, item);
     }
-    list.append(item.li);  // keeps the server's (alphabetical) order; moving a node is cheap
+    // keep the server's (alphabetical) order, moving a node only when it is out of place
+    const at = list.children[seen.size - 1];
+    if (at !== item.li) list.insertBefore(item.li, at || null);
     setText(item.name, s.name);
     setText(item.what, s.sessions.map((x) => `${x.sim}${x.running ? " ▶" : ""}`).join(" · "));
   }

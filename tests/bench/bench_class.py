@@ -108,7 +108,7 @@ async def student(i: int, base: str, stats: Stats, window: float, quizzes: list[
                 await stats.call(c, "POST quiz answer", "POST", f"/api/quizzes/{quiz['id']}/answers",
                                  json={"choice": rng.randrange(len(quiz["choices"]))})
             for lab, lab_ch in zip(LABS, (2, 3, 6)):
-                if lab_ch == ch:
+                if lab_ch == ch and lab in codes:
                     # a refused submission (429: the grader's queue is full) is sent again after
                     # Retry-After, as a student would; refusals are counted apart from errors
                     for _ in range(8):
@@ -138,7 +138,7 @@ async def instructor(base: str, stats: Stats, stop: asyncio.Event, every: float 
 
 async def run(args, base: str) -> None:
     from tests.labs.conftest import source
-    codes = {lab: source(lab, "reference.py") for lab in LABS}
+    codes = {lab: source(lab, "reference.py") for lab in args.labs.split(",") if lab}
     async with httpx.AsyncClient(base_url=base, timeout=60) as c:
         quizzes = (await c.get("/api/quizzes")).json()
         join_code = None
@@ -162,8 +162,14 @@ async def run(args, base: str) -> None:
     rng = random.Random(0)
     t0 = time.perf_counter()
     watcher = asyncio.create_task(instructor(base, stats, stop))
-    await asyncio.gather(*(student(i, base, stats, args.window, quizzes, codes, join_code,
-                                   random.Random(rng.random())) for i in range(args.students)))
+    tasks = [asyncio.create_task(student(i, base, stats, args.window, quizzes, codes, join_code,
+                                         random.Random(rng.random()))) for i in range(args.students)]
+    done, pending = await asyncio.wait(tasks, timeout=args.window + args.grace)
+    for t in pending:
+        t.cancel()
+    if pending:
+        print(f"\n{len(pending)} of {args.students} students had not finished "
+              f"{args.window + args.grace:g} s after the start (cut off)")
     elapsed = time.perf_counter() - t0
     stop.set()
     await watcher
@@ -180,6 +186,10 @@ def main() -> int:
     p.add_argument("--students", type=int, default=300)
     p.add_argument("--window", type=float, default=60.0)
     p.add_argument("--class-mode", action="store_true")
+    p.add_argument("--grace", type=float, default=120.0,
+                   help="seconds after the window before unfinished students are cut off")
+    p.add_argument("--labs", default=",".join(LABS),
+                   help="labs each student submits to (comma-separated; default all three)")
     args = p.parse_args()
     port = free_port()
     base = f"http://127.0.0.1:{port}"

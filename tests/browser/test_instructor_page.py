@@ -211,3 +211,33 @@ def test_every_page_satisfies_the_csp(browser, class_server):
         assert errors == []
     finally:
         context.close()
+
+
+def test_a_personal_link_signs_in_and_names_stay_text_on_student_pages(browser, class_server):
+    base = class_server["base"]
+    roster = f'"{EVIL} Jr.",evil.jr@example.org\n'
+    r = httpx.post(f"{base}/api/instructor/roster", content=roster.encode(),
+                   headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "text/csv"})
+    assert r.status_code == 201, r.text
+    student = r.json()["students"][0]
+    context = browser.new_context(viewport={"width": 390, "height": 844})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
+    try:
+        page.goto(student["join_link"])                     # /?join=<personal code>
+        page.fill("#welcome-name", "Someone")
+        page.click("#welcome button[type=submit]")
+        expect(page.locator("#identity .identity-name")).to_have_text(f"{EVIL} Jr.")
+        me = page.evaluate("fetch('/api/me', {headers: {Authorization: 'Bearer ' + "
+                           "localStorage.getItem('lecture.token')}}).then(r => r.json())")
+        assert me["id"] == student["id"] and me["email"] == "evil.jr@example.org"
+        for path in ("/chapters/3", "/chapters/6"):          # lab pages
+            page.goto(f"{base}{path}")
+            expect(page.locator("#identity .identity-name")).to_have_text(f"{EVIL} Jr.")
+            page.wait_for_load_state("networkidle")
+        assert page.locator("img[src='x']").count() == 0
+        assert errors == []
+    finally:
+        context.close()
