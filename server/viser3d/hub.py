@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
 import secrets
 import threading
 import time
@@ -89,8 +90,8 @@ class Room:
 class ViserHub:
     """Starts and stops the Viser server; opens, finds and closes rooms; runs the pump."""
 
-    def __init__(self, rate_hz: float = DEFAULT_RATE_HZ):
-        self.rate_hz = rate_hz
+    def __init__(self, rate_hz: float | None = None):
+        self.rate_hz = rate_hz or float(os.environ.get("LECTURE_VISER_HZ", DEFAULT_RATE_HZ))
         self.server: Any = None
         self.rooms: dict[str, Room] = {}
         self._lock = threading.Lock()
@@ -233,6 +234,7 @@ class ViserHub:
                         for cid, view in room.viewers.items()
                         if room.shown.get(cid) != room.version]
             for room, cid, view in work:
+                time.sleep(0)   # hand the GIL back between viewers: the event loop comes first
                 version = room.version
                 try:
                     with view.client.atomic():

@@ -2,12 +2,14 @@
 also watched in 3-D through Viser (SPEC §9, §10).
 
     .venv/bin/python tests/bench/bench_viser.py [--sessions 200] [--watchers 20] [--seconds 10]
-                                                [--sim bench]
+                                                [--sim road] [--watch-sim bench]
 
 Starts the real app (uvicorn, loopback, temp data dir, the test model cache, Viser on) in a
-subprocess. Run A: N sessions `reset` and `run` at 30 fps; the client measures the gap between
-consecutive frames of each session. Run B, same server, same sessions: the first `--watchers`
-of them also ask `view3d` and open the 3-D page's websocket through the proxy, as a browser
+subprocess. Run A: N sessions connect (a few at a time: start-up is not what is measured),
+`reset`, then all `run` at 30 fps from the same moment; the client measures the gap between
+consecutive frames of each session. With `--sim road` (SPEC §10's sessions) the first
+`--watchers` sessions are `--watch-sim` ones (bench), in both runs. Run B, same server, same
+sessions: those `--watchers` also ask `view3d` and open the 3-D page's websocket through the proxy, as a browser
 does (camera message first, then every scene update is read; decoding is left out, as a
 browser does it on its own machine). Both runs print
 side by side; SPEC §10's bar is a p99 gap ≤ 100 ms with none dropped. Measured on a shared
@@ -52,12 +54,15 @@ async def watch(base: str, ws_sim, url: str, stop: asyncio.Event, stats: dict) -
 
 
 async def one_session(base: str, sim: str, seconds: float, fps: float, watched: bool,
-                      stats: dict) -> None:
+                      stats: dict, gate: asyncio.Semaphore, go: asyncio.Event,
+                      ready: list) -> None:
     try:
-        async with websockets.connect(f"{base}/ws/sims/{sim}", max_size=2**22,
-                                      open_timeout=60) as ws:
+        async with gate:    # connect a few at a time: a session's start-up is not measured here
+            ws = await websockets.connect(f"{base}/ws/sims/{sim}", max_size=2**22,
+                                          open_timeout=300, ping_interval=None)
             while json.loads(await ws.recv())["type"] != "ready":
                 pass
+        async with ws:
             await ws.send(json.dumps({"type": "reset", "seed": 1}))
             while json.loads(await ws.recv())["type"] != "frame":
                 pass
@@ -71,7 +76,8 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
                     if msg["type"] == "error":
                         raise RuntimeError(msg["message"])
                 viewer = asyncio.ensure_future(watch(base, ws, msg["data"]["url"], stop, stats))
-                await asyncio.sleep(0.5)           # the page connects before the run starts
+            ready.append(1)
+            await go.wait()                        # every session runs from the same moment
             await ws.send(json.dumps({"type": "run", "fps": fps}))
             last, end = None, time.perf_counter() + seconds
             while True:
@@ -100,11 +106,20 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
         stats["errors"].append(repr(e)[:120])
 
 
-async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fps: float) -> dict:
+async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fps: float,
+                  watch_sim: str, mixed: int) -> dict:
     per = [{"gaps": [], "frames": 0, "bytes": 0, "dropped": 0, "errors": [],
             "viewer_frames": 0, "viewer_bytes": 0} for _ in range(n)]
-    await asyncio.gather(*(one_session(base, sim, seconds, fps, i < watchers, s)
-                           for i, s in enumerate(per)))
+    gate, go, ready = asyncio.Semaphore(8), asyncio.Event(), []
+    # the first `mixed` sessions are 3-D-capable ones (watched or not, the mix is the same)
+    tasks = [asyncio.ensure_future(one_session(base, watch_sim if i < mixed else sim, seconds,
+                                               fps, i < watchers, s, gate, go, ready))
+             for i, s in enumerate(per)]
+    while len(ready) + sum(s["dropped"] for s in per) < n:
+        await asyncio.sleep(0.2)
+    await asyncio.sleep(1.0)                       # the 3-D pages have connected
+    go.set()
+    await asyncio.gather(*tasks)
 
     def q(xs, p):
         return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
@@ -127,16 +142,20 @@ def main() -> None:
     ap.add_argument("--watchers", type=int, default=20)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--fps", type=float, default=30.0)
-    ap.add_argument("--sim", default="bench", choices=("bench", "wind"))
+    ap.add_argument("--sim", default="road", help="the sim of the sessions (SPEC §10: road)")
+    ap.add_argument("--watch-sim", default="bench", choices=("bench", "wind"),
+                    help="the sim of the sessions that are (in run B) watched in 3-D")
     args = ap.parse_args()
     watchers = min(args.watchers, args.sessions)
+    mixed = watchers if args.sim != args.watch_sim else 0
 
     with tempfile.TemporaryDirectory() as tmp:
         port = free_port()
         models = os.environ.get("LECTURE_TEST_MODELS", str(ROOT / ".cache" / "test-models"))
-        subprocess.run([PY, "-c", f"import sims; from sims.cache import ModelCache; "
-                        f"ModelCache({models!r}).load_or_train(sims.load({args.sim!r}))"],
-                       cwd=ROOT, check=True)
+        for sim_id in {args.sim, args.watch_sim}:
+            subprocess.run([PY, "-c", f"import sims; from sims.cache import ModelCache; "
+                            f"ModelCache({models!r}).load_or_train(sims.load({sim_id!r}))"],
+                           cwd=ROOT, check=True)
         app_code = ("import uvicorn; from pathlib import Path; from server.app import create_app; "
                     "from server.settings import Settings; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
@@ -146,15 +165,18 @@ def main() -> None:
         server = start([PY, "-c", app_code], port)
         base = f"ws://127.0.0.1:{port}"
         try:
-            alone = asyncio.run(measure(base, args.sim, args.sessions, 0, args.seconds, args.fps))
+            alone = asyncio.run(measure(base, args.sim, args.sessions, 0, args.seconds, args.fps,
+                                        args.watch_sim, mixed))
             with_3d = asyncio.run(measure(base, args.sim, args.sessions, watchers, args.seconds,
-                                          args.fps))
+                                          args.fps, args.watch_sim, mixed))
         finally:
             server.terminate()
             server.wait()
 
     load = os.getloadavg()
-    print(f"\n{args.sessions} {args.sim} sessions × {args.fps:g} fps for {args.seconds:g} s; "
+    kinds = (f"{args.sessions - mixed} {args.sim} + {mixed} {args.watch_sim}" if mixed
+             else f"{args.sessions} {args.sim}")
+    print(f"\n{kinds} sessions × {args.fps:g} fps for {args.seconds:g} s; "
           f"load average {load[0]:.1f} on {os.cpu_count()} cores (a shared machine: compare "
           "the two rows, not the absolute figures)")
     report("2-D", alone, args.sessions, args.fps)
