@@ -85,34 +85,50 @@ function drawMeanVsMode(ctx, view, o) {
                { color: "warm", label: "committed mode", kind: "line" }], r.x, 14);
 }
 
-/** GAIL: per-round discriminator accuracy, mean reward and distance to the expert. */
+/** GAIL: per-round discriminator accuracy, mean reward, steps survived out of the horizon
+ *  (where log D's early-termination failure shows: its episodes shrink) and distance to the
+ *  expert. Four panels in a row, a 2 × 2 grid, or stacked, as the width allows. */
 function drawGail(ctx, view, o) {
+  const horizon = Number.isFinite(o.horizon) && o.horizon > 0 ? o.horizon : undefined;
   const panels = [
     { key: "accuracy", title: "discriminator accuracy", stroke: "ink", lo: 0, hi: 1, ref: 0.5 },
-    { key: "reward", title: "policy's mean reward", stroke: "warm" },
+    { key: "reward", title: "policy's mean reward", stroke: "warm", ref: 0 },
+    { key: "steps", title: horizon ? `steps survived (of ${horizon})` : "steps survived",
+      stroke: "blue", lo: 0, hi: horizon, ref: horizon, refLabel: horizon && `horizon ${horizon}` },
     { key: "distance", title: "distance to the expert", stroke: "teal", lo: 0 },
-  ];
-  const stacked = view.width < 620;
-  const pw = stacked ? view.width : view.width / panels.length;
-  const ph = stacked ? view.height / panels.length : view.height;
+  ].filter((p) => (o[p.key] || []).some(Number.isFinite));
+  const cols = gailColumns(view.width, panels.length);
+  const rows = Math.ceil(panels.length / cols);
+  const pw = view.width / cols, ph = view.height / rows;
   panels.forEach((p, i) => {
-    const vals = (o[p.key] || []).filter(Number.isFinite);
-    if (!vals.length) return;
-    const x0 = stacked ? 0 : i * pw, y0 = stacked ? i * ph : 0;
+    const vals = o[p.key].filter(Number.isFinite);
+    const x0 = (i % cols) * pw, y0 = Math.floor(i / cols) * ph;
     const r = plotRect(x0, y0, pw, ph);
     const first = p.key === "distance" ? 0 : 1;
     const n = vals.length;
-    let lo = p.lo ?? Math.min(0, ...vals), hi = p.hi ?? Math.max(...vals) * 1.1;
-    if (!(hi > lo)) hi = lo + 1;
+    // zero stays in view (log D's rewards are all below it), with a margin on the open sides
+    const low = Math.min(0, ...vals), high = Math.max(0, ...vals), pad = 0.1 * (high - low || 1);
+    const lo = p.lo ?? (low < 0 ? low - pad : 0), hi = p.hi ?? high + pad;
     const x = scale([first, first + Math.max(1, n - 1)], [r.x, r.x + r.w]);
     const y = scale([lo, hi], [r.y + r.h, r.y]);
     axes(ctx, r, x, y, { xlabel: "round" });
     if (p.ref !== undefined) {
       polyline(ctx, [[r.x, y(p.ref)], [r.x + r.w, y(p.ref)]], { stroke: color("muted"), width: 1, dash: [4, 4] });
+      if (p.refLabel) {
+        label(ctx, p.refLabel, r.x + r.w - 4, y(p.ref) + 4,
+              { fill: color("muted"), align: "right", baseline: "top" });
+      }
     }
     polyline(ctx, vals.map((v, j) => [x(first + j), y(v)]), { stroke: color(p.stroke), width: 2.2 });
     title(ctx, p.title, x0 + 12, y0 + 10);
   });
+}
+
+/** Panels per row of the GAIL plot: each panel wants about 250 px. */
+function gailColumns(width, n) {
+  if (width >= 250 * n) return n;
+  if (width >= 560 && n > 2) return 2;
+  return 1;
 }
 
 function fmt2(v) {
@@ -128,7 +144,11 @@ const DRAW = { dagger: drawDagger, mean_vs_mode: drawMeanVsMode, gail: drawGail 
 
 /** The canvas height (CSS px) an outcome wants at a given width. */
 export function outcomeHeight(outcome, width) {
-  if (outcome?.kind === "gail" && width < 620) return 3 * 200;
+  if (outcome?.kind === "gail") {
+    const n = ["accuracy", "reward", "steps", "distance"].filter((k) => outcome[k]?.length).length || 1;
+    const rows = Math.ceil(n / gailColumns(width, n));
+    return rows === 1 ? 280 : rows * (rows > 2 ? 200 : 230);
+  }
   return Math.round(Math.min(340, Math.max(240, width * 0.42)));
 }
 
