@@ -46,6 +46,7 @@ class Worker:
         self.threads = max(1, int(threads))
         self.labs = labs or registry()
         self.stopped = threading.Event()
+        self._beat_stop = threading.Event()
         self._wake = threading.Condition()
         self._listener: Listener | None = None
         self.graded = 0
@@ -57,17 +58,22 @@ class Worker:
         if self.db.engine.dialect.name == "postgresql":
             self._listener = Listener(self.db.engine.url, [jobs.JOBS_CHANNEL], self._woken)
             self._listener.start()
-        threads = [threading.Thread(target=self._beat, name="worker-beat", daemon=True)]
-        threads += [threading.Thread(target=self._loop, name=f"worker-{i}", daemon=True)
-                    for i in range(self.threads)]
-        for t in threads:
+        self._beater = threading.Thread(target=self._beat, name="worker-beat", daemon=True)
+        self._loops = [threading.Thread(target=self._loop, name=f"worker-{i}", daemon=True)
+                       for i in range(self.threads)]
+        for t in (self._beater, *self._loops):
             t.start()
-        return threads
+        return [self._beater, *self._loops]
 
-    def stop(self) -> None:
+    def stop(self, timeout: float = 15.0) -> None:
+        """Take no new job, finish the ones in hand (beating meanwhile), then leave."""
         self.stopped.set()
         with self._wake:
             self._wake.notify_all()
+        deadline = time.monotonic() + timeout
+        for t in getattr(self, "_loops", []):
+            t.join(max(0.0, deadline - time.monotonic()))
+        self._beat_stop.set()
         if self._listener is not None:
             self._listener.stop()
         try:
@@ -83,7 +89,7 @@ class Worker:
 
     def _beat(self) -> None:
         last_recover = 0.0
-        while not self.stopped.wait(jobs.HEARTBEAT_SECONDS):
+        while not self._beat_stop.wait(jobs.HEARTBEAT_SECONDS):
             try:
                 jobs.heartbeat(self.db, self.name)
                 beat_node(self.db, self.name, "worker")
