@@ -48,6 +48,28 @@ function forget() {
   window.history.replaceState(null, "", url.pathname + url.search + url.hash);
 })();
 
+// A join link (/?join=<code>: the class code, or a student's personal roster code) is kept for
+// the tab, so a student who goes on to a chapter before saving a name still registers with it.
+// A code different from the one this browser last claimed signs in again: a personal link
+// always opens as its own student, even in a browser that already holds another token.
+const JOIN_KEY = "lecture.join";
+const CLAIMED_KEY = "lecture.joined";
+
+function session() {
+  try { return window.sessionStorage; } catch { return null; }
+}
+
+(function keepJoinCode() {
+  const code = new URL(window.location.href).searchParams.get("join");
+  if (!code) return;
+  session()?.setItem(JOIN_KEY, code);
+  if (storage()?.getItem(CLAIMED_KEY) !== code) storage()?.removeItem(TOKEN_KEY);
+})();
+
+function joinCode() {
+  return new URL(window.location.href).searchParams.get("join") || session()?.getItem(JOIN_KEY) || null;
+}
+
 function detailOf(body, status) {
   if (body && typeof body.detail === "string") return body.detail;
   if (body && Array.isArray(body.detail)) {
@@ -88,11 +110,16 @@ export async function ensureStudent(name) {
   const t = token();
   if (t) return t;
   if (!creating) {
-    const join = new URL(window.location.href).searchParams.get("join");
+    const join = joinCode();
     const body = { name: (name || storedName() || DEFAULT_NAME).slice(0, 80) };
     if (join) body.join_code = join;
     creating = request("/api/students", { method: "POST", body, auth: false })
-      .then((student) => { remember(student); notify(); return student.token; })
+      .then((student) => {
+        remember(student);
+        if (join) storage()?.setItem(CLAIMED_KEY, join);
+        notify();
+        return student.token;
+      })
       .finally(() => { creating = null; });
   }
   return creating;

@@ -241,3 +241,31 @@ def test_a_personal_link_signs_in_and_names_stay_text_on_student_pages(browser, 
         assert errors == []
     finally:
         context.close()
+
+
+def test_a_personal_link_claims_its_student_in_a_browser_that_already_has_one(browser, class_server):
+    """A browser holding another student's token, opened on a personal link, becomes the roster
+    student — even when the student skips the welcome form and goes straight to a chapter."""
+    base = class_server["base"]
+    r = httpx.post(f"{base}/api/instructor/roster", content=b"Ada Lovelace,ada@example.org\n",
+                   headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "text/csv"})
+    assert r.status_code == 201, r.text
+    student = r.json()["students"][0]
+    context = browser.new_context()
+    page = context.new_page()
+    try:
+        page.goto(f"{base}/")
+        page.evaluate("localStorage.setItem('lecture.token', 'someone-elses-stale-token')")
+        page.goto(student["join_link"])
+        page.goto(f"{base}/chapters/1")                      # no name saved on the home page
+        expect(page.locator("#identity .identity-name")).to_have_text("Ada Lovelace")
+        me = page.evaluate("fetch('/api/me', {headers: {Authorization: 'Bearer ' + "
+                           "localStorage.getItem('lecture.token')}}).then(r => r.json())")
+        assert me["id"] == student["id"]
+        page.goto(student["join_link"])                      # the same link again: no new sign-in
+        token = page.evaluate("localStorage.getItem('lecture.token')")
+        page.goto(f"{base}/chapters/2")
+        expect(page.locator("#identity .identity-name")).to_have_text("Ada Lovelace")
+        assert page.evaluate("localStorage.getItem('lecture.token')") == token
+    finally:
+        context.close()
