@@ -10,6 +10,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import sims
@@ -17,6 +18,7 @@ from sims.cache import ModelCache
 
 from . import viser3d
 from .db import Database
+from .labs.store import storage_problem
 from .queue import shared
 from .routers import apidocs, chapters, health, instructor, labs, pages, quizzes, students
 from .routers import sims as sims_router
@@ -130,6 +132,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             detail = f"Nothing at {request.url.path}; see /docs for the API."
         return JSONResponse({"detail": detail}, status_code=exc.status_code,
                             headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(OperationalError)
+    async def _storage(request: Request, exc: OperationalError) -> JSONResponse:
+        # the database locked past its timeout, or its disk full: the transaction rolled back
+        log.warning("database unavailable for %s: %s", request.url.path, exc.orig)
+        return JSONResponse({"detail": f"The server cannot store anything right now "
+                                       f"({storage_problem(exc)}); nothing was changed. Try "
+                                       f"again in a minute."},
+                            status_code=503, headers={"Retry-After": "30"})
 
     # security headers on every response, and every request body capped (also chunked ones)
     app.add_middleware(SecurityMiddleware, max_body=MAX_BODY_BYTES)
