@@ -77,7 +77,7 @@ class BoundsState(StateModel):
     epsilon: float
     max_horizon: int
     bc_bound: float
-    """ε·h² (mistakes per episode)"""
+    """min(ε·h², h) (mistakes per episode; no episode of h steps costs more than h)"""
     dagger_bound: float
     """ε·h (mistakes per episode)"""
     bc_cost: float
@@ -106,7 +106,8 @@ class BoundsSim(Sim):
     title = "BC's quadratic vs. DAgger's linear cost"
     chapter = 2
     params = {
-        "epsilon": Param("float", 0.05, min=0.001, max=0.2, label="Per-step error ε"),
+        "epsilon": Param("float", 0.002, min=0.001, max=0.2, label="Per-step error ε",
+                         help="small, so ε·H ≪ 1 across the chart; try the lecture's 0.05"),
         "max_horizon": Param("int", 200, min=20, max=400, label="Max horizon H"),
     }
     evaluation = EVALUATION
@@ -163,7 +164,7 @@ class BoundsSim(Sim):
     def state(self) -> dict:
         eps, h, half = self.p["epsilon"], self.h, len(self.cost) // 2
         return {"h": h, "epsilon": eps, "max_horizon": self.p["max_horizon"],
-                "bc_bound": round(eps * h * h, 4), "dagger_bound": round(eps * h, 4),
+                "bc_bound": round(min(eps * h * h, h), 4), "dagger_bound": round(eps * h, 4),
                 "bc_cost": round(float(self.cost[:half].mean()), 4),
                 "dagger_cost": round(float(self.cost[half:].mean()), 4)}
 
@@ -180,7 +181,7 @@ class BoundsSim(Sim):
         """``evaluate`` at the sliders' values (unless named), streamed as ``measure``."""
         return self.evaluate(**args, progress=progress, task="measure")
 
-    def evaluate(self, *, progress: ProgressFn = no_progress, epsilon: float = 0.05,
+    def evaluate(self, *, progress: ProgressFn = no_progress, epsilon: float = 0.002,
                  max_horizon: int = 200, episodes: int = 1000, seed: int = 0,
                  task: str = "evaluate", **_) -> dict:
         hs = horizons(max_horizon)
@@ -193,7 +194,8 @@ class BoundsSim(Sim):
                 out[f"{name}_cost"].append(round(mean, 4))
                 out[f"{name}_se"].append(round(se, 4))
             out["horizons"].append(h)
-            progress(task, j + 1, len(hs), data={"epsilon": epsilon, "horizons": list(out["horizons"]),
+            progress(task, j + 1, len(hs), data={"epsilon": epsilon, "max_horizon": max_horizon,
+                                                  "horizons": list(out["horizons"]),
                                                   "bc_cost": list(out["bc_cost"]),
                                                   "dagger_cost": list(out["dagger_cost"])})
         for name in self.policies:

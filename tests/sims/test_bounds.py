@@ -24,6 +24,29 @@ def test_bc_cost_grows_quadratically_and_daggers_linearly(sim, seed):
     assert all(b > d for b, d in zip(data["bc_cost"], data["dagger_cost"]))
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", (0, 1))
+def test_the_lesson_shows_at_the_widgets_defaults(sim, seed):
+    """What a student sees pressing Measure without touching a slider: ε·H ≪ 1 over the whole
+    chart, so BC's slope is near 2 and DAgger's near 1 (1000 episodes per horizon)."""
+    defaults = {name: p.default for name, p in sim.params.items()}
+    assert defaults["epsilon"] * defaults["max_horizon"] <= 0.5
+    sim.reset({}, 0)
+    data = sim.command("measure", {"seed": seed})
+    assert data["epsilon"] == defaults["epsilon"] and data["max_horizon"] == defaults["max_horizon"]
+    assert data["episodes"] >= 200
+    assert 1.65 <= data["bc_slope"] <= 2.15       # spec: [1.6, 2.2]
+    assert 0.8 <= data["dagger_slope"] <= 1.25    # spec: [0.75, 1.3]
+
+
+@pytest.mark.slow
+def test_the_lesson_holds_at_the_defaults_over_200_episodes(sim):
+    sim.reset({}, 0)
+    data = sim.command("measure", {"episodes": 200, "seed": 0})
+    assert 1.6 <= data["bc_slope"] <= 2.2
+    assert 0.75 <= data["dagger_slope"] <= 1.3
+
+
 def test_cost_counts_mistakes_against_the_expert_and_slips():
     """The expert itself only ever errs by slipping; at ε = 0 nobody errs on the clean road."""
     r = road.rollout(road.expert, 0.05, 500, 60, np.random.default_rng(0), stop_on_crash=False)
@@ -59,7 +82,8 @@ def test_live_run_sweeps_the_horizon(sim):
         frames.append(sim.step())
     assert [f["h"] for f in frames] == list(range(41))
     last = frames[-1]
-    assert last["bc_bound"] == pytest.approx(0.05 * 40 * 40)
+    assert last["bc_bound"] == pytest.approx(40)            # ε·H² = 80, capped at H
+    assert frames[10]["bc_bound"] == pytest.approx(0.05 * 10 * 10)
     assert last["dagger_bound"] == pytest.approx(0.05 * 40)
     assert last["bc_cost"] > last["dagger_cost"]
     assert all(len(json.dumps(f)) < 2000 for f in frames)

@@ -2,7 +2,8 @@
 // horizon H on log–log axes, where a power law is a straight line whose slope is its exponent.
 // Run sweeps the horizon and drives a small fleet of cars per policy (thin lines: their
 // running mistake count); Measure adds points measured on the road world, one horizon at a
-// time as the server reports them, and the fitted slopes.
+// time as the server reports them, and the fitted slopes. BC's curve is capped at H (no
+// episode of H steps costs more than H mistakes); dots measured at another ε or H are cleared.
 
 import { color, scale, axes, polyline, dots, label, legend } from "../draw.js";
 
@@ -15,15 +16,23 @@ function layout(view) {
            h: Math.max(60, view.height - padT - padB) };
 }
 
-/** The measured points to show: a measurement under way, else the latest finished one. */
-function measured(view) {
+/** The measured points to show: a measurement under way, else the latest finished one —
+ *  only while they were measured at the sliders' ε and H (else `stale`: press Measure again). */
+function measured(view, eps, maxH) {
   const p = view.progress;
+  let m = null;
   if (p && p.data && p.data.horizons && p.done < p.total && ["measure", "evaluate"].includes(p.task)) {
-    return { ...p.data, partial: true };
+    m = { ...p.data, partial: true };
+  } else {
+    const r = view.results || {};
+    m = r.measure || r.evaluate || null;
   }
-  const r = view.results || {};
-  return r.measure || r.evaluate || null;
+  if (m && (m.epsilon !== eps || m.max_horizon !== maxH)) return { stale: true };
+  return m;
 }
+
+/** BC's bound, capped at one mistake per step. */
+const bcBound = (eps, h) => Math.min(eps * h * h, h);
 
 function powersOf10(lo, hi) {
   const out = [];
@@ -47,12 +56,14 @@ export default {
   draw(ctx, view) {
     const rect = layout(view);
     const params = view.params || {};
-    const eps = params.epsilon ?? 0.05;
-    const maxH = params.max_horizon ?? 200;
-    const m = measured(view);
-    const mEps = m ? m.epsilon : eps;
+    const eps = params.epsilon;
+    const maxH = params.max_horizon;
+    if (eps == null || maxH == null) return;
+    const got = measured(view, eps, maxH);
+    const stale = !!(got && got.stale);
+    const m = stale ? null : got;
 
-    const hi0 = Math.max(eps * maxH * maxH, maxH, ...(m ? m.bc_cost : []));
+    const hi0 = Math.max(bcBound(eps, maxH), maxH, ...(m ? m.bc_cost : []));
     const positives = m ? [...m.bc_cost, ...m.dagger_cost].filter((v) => v > 0) : [];
     const lo0 = Math.min(eps, ...positives) / 2;
     const x = scale([0, log10(maxH)], [rect.x, rect.x + rect.w]);
@@ -74,7 +85,7 @@ export default {
     const hs = [];
     for (let i = 0; i <= 80; i++) hs.push(10 ** (log10(maxH) * i / 80));
     polyline(ctx, hs.map((h) => [X(h), Y(h)]), { stroke: color("muted"), width: 1.5, dash: [2, 4] });
-    polyline(ctx, hs.map((h) => [X(h), Y(eps * h * h)]), { stroke: color("warm"), width: 3 });
+    polyline(ctx, hs.map((h) => [X(h), Y(bcBound(eps, h))]), { stroke: color("warm"), width: 3 });
     polyline(ctx, hs.map((h) => [X(h), Y(eps * h)]), { stroke: color("teal"), width: 3 });
 
     // the live fleet's running cost (frames of this run) and the cursor
@@ -101,7 +112,7 @@ export default {
     const align = rect.narrow ? "left" : "right";
     label(ctx, `ε = ${eps}`, rect.x, 20, { weight: 600, size: 14 });
     if (st && st.h > 0) {
-      label(ctx, `H = ${st.h}:  ε·H² = ${fmt(st.bc_bound)}   ε·H = ${fmt(st.dagger_bound)}`, rect.x, 40,
+      label(ctx, `H = ${st.h}:  min(ε·H², H) = ${fmt(st.bc_bound)}   ε·H = ${fmt(st.dagger_bound)}`, rect.x, 40,
         { fill: color("muted"), size: 12 });
     }
     const rowY = rect.narrow ? 60 : 20;
@@ -113,14 +124,14 @@ export default {
         text = `fitted slope: BC ${s(m.bc_slope)}, DAgger ${s(m.dagger_slope)}` +
                (rect.narrow ? "" : " (theory 2 and 1)");
       }
-      if (mEps !== eps) text += ` · at ε = ${mEps}`;
       label(ctx, text, right, rowY, { weight: 600, size: 13, align });
-      if (!m.partial && mEps * Math.max(...m.horizons) > 1 && !rect.narrow) {
+      if (!m.partial && m.epsilon * Math.max(...m.horizons) > 1 && !rect.narrow) {
         label(ctx, "ε·H > 1 here: a lost car errs at most once per step, so BC's cost bends toward H",
           rect.x + rect.w, rect.y + rect.h - 8, { fill: color("muted"), size: 12, align: "right" });
       }
     } else {
-      label(ctx, "Measure adds the road's cost", right, rowY, { fill: color("muted"), size: 12, align });
+      const hint = stale ? "ε or H changed: press Measure again" : "Measure adds the road's cost";
+      label(ctx, hint, right, rowY, { fill: color("muted"), size: 12, align });
     }
     if (!rect.narrow) {
       legend(ctx, [{ color: "ink", label: "dots: measured on the road", kind: "dot" },
@@ -141,8 +152,8 @@ export default {
     return [
       {
         caption: `Mistakes per episode at ε = ${e}, ${data.episodes} episodes per horizon`,
-        columns: ["H", `${labels.bc} measured`, "ε·H²", `${labels.dagger} measured`, "ε·H"],
-        rows: data.horizons.map((h, i) => [String(h), n(data.bc_cost[i]), n(e * h * h),
+        columns: ["H", `${labels.bc} measured`, "min(ε·H², H)", `${labels.dagger} measured`, "ε·H"],
+        rows: data.horizons.map((h, i) => [String(h), n(data.bc_cost[i]), n(bcBound(e, h)),
                                            n(data.dagger_cost[i]), n(e * h)]),
       },
       {
