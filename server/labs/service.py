@@ -13,8 +13,11 @@ from starving the others:
   the *wall-clock seconds* their grading took (a submission that sleeps to the wall clock
   costs its full five seconds, however little CPU it burns);
 * a fair queue: waiting submissions are taken round-robin across source addresses, and the
-  queue is never longer than what the threads clear in ``max_wait_seconds`` (the worst wait
-  is seconds; past that the answer is 429 with Retry-After, at once).
+  queue is never longer than what the threads clear in ``max_wait_seconds``, judged by how
+  long recent jobs took (a moving average that starts at, and a floor sized by, the worst
+  case ``job_seconds``); past that the answer is 429 with Retry-After, at once. A job that
+  still waited longer than ``max_wait_seconds`` (the jobs ahead of it turned slow) is answered
+  429 without running, so the worst wait stays bounded.
 """
 from __future__ import annotations
 
@@ -39,6 +42,10 @@ MAX_WAIT_SECONDS = 10.0
 JOB_SECONDS = 6.0
 #: submissions in flight (running or waiting) per source address (a class behind one address)
 PER_ADDRESS = 300
+#: the most waiting places however quick recent jobs were
+MAX_QUEUE = 512
+#: weight of the newest job in the moving average of job durations
+JOB_AVERAGE_WEIGHT = 0.2
 #: wall-clock seconds of grading per sliding minute
 STUDENT_SECONDS_PER_MINUTE = 20.0
 ADDRESS_SECONDS_PER_MINUTE = 300 * STUDENT_SECONDS_PER_MINUTE
@@ -96,9 +103,12 @@ class LabService:
         self.per_address = per_address
         self.student_seconds = student_seconds
         self.address_seconds = address_seconds
-        #: waiting places: as many as the threads clear within max_wait_seconds
+        #: waiting places at worst (every job its full job_seconds): the floor of the queue
         self.max_waiting = max(1, int(self.workers * max_wait_seconds // job_seconds)
                                if max_waiting is None else int(max_waiting))
+        self._adaptive = max_waiting is None
+        self.max_wait_seconds = max_wait_seconds
+        self._job_average = job_seconds   # seconds a recent job took, moving average
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._in_flight: set[str] = set()
@@ -137,7 +147,7 @@ class LabService:
                     raise Refused(f"{whose} submissions took {window.total(now):.0f} s of grading "
                                   f"in the last minute (the limit is {budget:g} s); try again in "
                                   f"{math.ceil(wait)} s.", wait)
-            if self._pending >= self.workers + self.max_waiting:
+            if self._pending >= self.workers + self.waiting_places():
                 raise Refused("The grader is busy with other students' submissions; try again "
                               "in a few seconds.", 2)
             submits.events.append((now, 1))
@@ -145,6 +155,14 @@ class LabService:
             self._per_address[address] = self._per_address.get(address, 0) + 1
             self._pending += 1
         return Admission(self, student_id, address)
+
+    def waiting_places(self) -> int:
+        """How many may wait now: what the threads clear in max_wait_seconds at the pace of
+        recent jobs (never fewer than the worst-case floor, never more than MAX_QUEUE)."""
+        if not self._adaptive:
+            return self.max_waiting
+        fit = int(self.workers * self.max_wait_seconds / max(self._job_average, 1e-3))
+        return max(self.max_waiting, min(MAX_QUEUE, fit))
 
     def _release(self, admission: Admission) -> None:
         with self._lock:
@@ -165,7 +183,8 @@ class LabService:
         future: Future = Future()
         with self._lock:
             self._ensure_threads()
-            self._queues.setdefault(admission.address, deque()).append((admission, fn, args, future))
+            self._queues.setdefault(admission.address, deque()).append(
+                (admission, fn, args, future, time.monotonic()))
             self._wake.notify()
         return future
 
@@ -191,8 +210,15 @@ class LabService:
                     self._wake.wait()
                 if self._stopped:
                     return
-                admission, fn, args, future = self._next()
+                admission, fn, args, future, queued = self._next()
             started = time.monotonic()
+            if started - queued > self.max_wait_seconds:
+                if future.set_running_or_notify_cancel():
+                    future.set_exception(Refused(
+                        "The grader is busy with other students' submissions (yours waited "
+                        f"{started - queued:.0f} s and was not run); try again in a few "
+                        "seconds.", 2))
+                continue
             try:
                 if future.set_running_or_notify_cancel():
                     try:
@@ -203,6 +229,7 @@ class LabService:
                 took = time.monotonic() - started
                 now = time.monotonic()
                 with self._lock:
+                    self._job_average += JOB_AVERAGE_WEIGHT * (took - self._job_average)
                     for key in (f"s:{admission.student_id}", f"a:{admission.address}"):
                         self._seconds.setdefault(key, _Window()).events.append((now, took))
 
@@ -220,7 +247,7 @@ class LabService:
         with self._lock:
             self._stopped = True
             for queue in self._queues.values():
-                for _, _, _, future in queue:
+                for _, _, _, future, _ in queue:
                     future.cancel()
             self._queues.clear()
             self._wake.notify_all()

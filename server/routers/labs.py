@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import weakref
+from concurrent.futures import Future
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 from sqlalchemy import select
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from ..auth import Principal, current_student, current_student_or_instructor
@@ -22,6 +25,7 @@ from ..grader.limits import CodeProblem
 from ..labs.driver import Runner, limits_of, new_id
 from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
 from ..labs.registry import Lab, Registry, registry
+from ..labs.store import ResultWriter, storage_problem
 from ..labs.service import ADDRESS_SECONDS_PER_MINUTE, PER_ADDRESS, LabService, Refused
 
 router = APIRouter(prefix="/api", tags=["labs"])
@@ -130,34 +134,62 @@ async def submit(lab_id: str, body: SubmissionIn, request: Request,
         raise HTTPException(429, r.detail, headers={"Retry-After": str(r.retry_after)}) from None
     db = request.app.state.db
     try:
-        future = service.submit(admission, _grade_and_store, service, db, lab, body.code, grader,
-                                student_id, new_id())
+        future = service.submit(admission, _grade_then_store, service, db, lab, body.code,
+                                grader, student_id, new_id())
     except BaseException:
         service.cancel(admission)
         raise
     try:
-        return await asyncio.wrap_future(future)
+        result, stored = await asyncio.wrap_future(future)
+        if stored is not None:   # the 201 goes out only once the result is on disk
+            await asyncio.wrap_future(stored)
+        return result
     except SandboxUnavailable as e:
         raise HTTPException(503, f"Grading is unavailable on this server ({e}). Your code was "
                                  f"not stored; try again in a minute.") from None
+    except Refused as r:       # it waited past the queue's bound and was not run
+        raise HTTPException(429, r.detail, headers={"Retry-After": str(r.retry_after)}) from None
+    except SQLAlchemyError as e:
+        raise HTTPException(503, f"Your code was graded but its result could not be stored "
+                                 f"({storage_problem(e)}), so nothing was kept. Keep your draft "
+                                 f"and submit again in a minute.") from None
     finally:
         admission.release()
 
 
-def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
-                     submission_id: str) -> LabResult:
-    """Runs on a grading thread: grade, then commit; only then may the 201 go out. Code
-    refused before running (status "rejected") is answered but not stored."""
+_writers: "weakref.WeakKeyDictionary[object, ResultWriter]" = weakref.WeakKeyDictionary()
+
+
+def result_writer(db) -> ResultWriter:
+    """The database's one result writer (group commits; see :mod:`server.labs.store`)."""
+    with _service_lock:
+        writer = _writers.get(db)
+        if writer is None:
+            writer = _writers[db] = ResultWriter(db, Submission)
+        return writer
+
+
+def _grade_then_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
+                      submission_id: str) -> tuple[LabResult, Future | None]:
+    """Runs on a grading thread: grade, then hand the row to the writer (the thread goes on
+    to the next submission while it commits). Returns the result and the commit's Future;
+    code refused before running (status "rejected") is answered but not stored (None)."""
     result = service.grade(lab, code, grader, student_id, submission_id)
     if result.status == "rejected":
-        return result
-    data = result.model_dump(mode="json")
-    with db.session() as session:
-        session.add(Submission(id=result.id, lab_id=lab.id, student_id=student_id, code=code,
-                               status=result.status, score=result.score,
-                               max_score=result.max_score, result=data,
-                               created_at=result.created_at))
-        session.commit()
+        return result, None
+    stored = result_writer(db).store(
+        id=result.id, lab_id=lab.id, student_id=student_id, code=code, status=result.status,
+        score=result.score, max_score=result.max_score, result=result.model_dump(mode="json"),
+        created_at=result.created_at)
+    return result, stored
+
+
+def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
+                     submission_id: str) -> LabResult:
+    """Grade, then wait until the result is committed."""
+    result, stored = _grade_then_store(service, db, lab, code, grader, student_id, submission_id)
+    if stored is not None:
+        stored.result()
     return result
 
 

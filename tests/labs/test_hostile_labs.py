@@ -342,3 +342,42 @@ def test_grader_modules_import_no_circle():
         return seen
 
     assert not [m for m in graph if m in reach(m)], graph
+
+
+def test_queue_grows_with_quick_jobs_and_shrinks_with_slow_ones():
+    import time
+    from server.labs.service import MAX_QUEUE, LabService
+    service = LabService(rate_limit_per_minute=1000, workers=2)
+    floor = service.waiting_places()
+    assert floor == service.max_waiting              # nothing measured yet: the worst case
+    for i in range(40):                              # quick jobs: many more may wait
+        a = service.admit(f"q{i}", "192.0.2.1")
+        service.submit(a, lambda: None).result(timeout=10)
+        a.release()
+    assert floor * 10 < service.waiting_places() <= MAX_QUEUE
+    for i in range(12):                              # slow ones bring it back down
+        a = service.admit(f"s{i}", "192.0.2.1")
+        service.submit(a, time.sleep, 0.3).result(timeout=10)
+        a.release()
+    assert service.waiting_places() <= 2 * 10 / 0.25   # two threads clear ~ 10 s of 0.3 s jobs
+    service.shutdown()
+
+
+def test_a_job_that_waited_past_the_bound_is_refused_not_run():
+    import threading
+    from server.labs.service import LabService, Refused
+    service = LabService(rate_limit_per_minute=100, workers=1, max_waiting=4,
+                         max_wait_seconds=0.2)
+    gate, ran = threading.Event(), []
+    first = service.admit("slow", "192.0.2.1")
+    blocking = service.submit(first, gate.wait, 10)
+    late = service.admit("late", "192.0.2.2")
+    waiting = service.submit(late, ran.append, "late")
+    threading.Timer(0.5, gate.set).start()           # the job ahead takes longer than the bound
+    blocking.result(timeout=10)
+    with pytest.raises(Refused) as info:
+        waiting.result(timeout=10)
+    assert ran == [] and "not run" in info.value.detail and info.value.retry_after >= 1
+    for a in (first, late):
+        a.release()
+    service.shutdown()

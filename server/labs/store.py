@@ -1,0 +1,100 @@
+"""Storing graded results: one writer thread, group commits.
+
+SQLite takes one writer at a time and, at ``synchronous=FULL``, an fsync per commit: one
+commit per result caps grading at the disk's fsyncs a second (≈ 30/s on a busy disk),
+whatever the CPUs can grade. Here grading threads hand their rows to one writer, which
+commits whatever has gathered in one transaction — one fsync for all of them — and only then
+resolves each row's Future, so a 201 still goes out only once its result is on disk.
+
+A failed commit (the database locked past its timeout, the disk full) rolls back, so nothing
+is half-written; the rows of that batch are retried one by one, so one bad row cannot fail
+its neighbours, and each Future gets its own outcome (the router answers 503 on failure).
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from concurrent.futures import Future
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: rows committed together at most (one transaction)
+BATCH = 64
+#: how long a commit waits for a database locked by someone else before it fails (SQLite)
+BUSY_SECONDS = 5.0
+
+
+def storage_problem(exc: BaseException) -> str:
+    """A database failure in words a student (and the host) can act on."""
+    text = str(getattr(exc, "orig", None) or exc).lower()
+    if "locked" in text or "busy" in text:
+        return "the database is busy (locked by another program)"
+    if "full" in text or "no space" in text or "disk i/o" in text or "quota" in text:
+        return "the server's disk is full"
+    return "the database failed"
+
+
+class ResultWriter:
+    def __init__(self, db: Any, model: type, batch: int = BATCH):
+        self.db = db
+        self.model = model
+        self.batch = max(1, int(batch))
+        self.busy_seconds = BUSY_SECONDS
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.commits = 0
+        """transactions committed (a figure for benchmarks and tests)"""
+
+    def store(self, **row: Any) -> Future:
+        """Queue one row; its Future resolves (None) once committed, or raises what failed."""
+        future: Future = Future()
+        with self._lock:
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="result-writer", daemon=True)
+                self._thread.start()
+        self._queue.put((row, future))
+        return future
+
+    def _run(self) -> None:
+        while True:
+            items = [self._queue.get()]
+            while len(items) < self.batch:
+                try:
+                    items.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            try:
+                self._commit([row for row, _ in items])
+            except Exception as e:  # noqa: BLE001 - each row gets its own verdict below
+                if len(items) == 1:
+                    items[0][1].set_exception(e)
+                    continue
+                for row, future in items:
+                    try:
+                        self._commit([row])
+                    except Exception as one:  # noqa: BLE001 - handed to the waiting request
+                        future.set_exception(one)
+                    else:
+                        future.set_result(None)
+                continue
+            for _, future in items:
+                future.set_result(None)
+
+    def _commit(self, rows: list[dict]) -> None:
+        with self.db.session() as session:
+            sqlite = session.get_bind().dialect.name == "sqlite"
+            if sqlite:  # a locked database answers within busy_seconds, not the engine's 30 s
+                conn = session.connection()
+                before = conn.exec_driver_sql("PRAGMA busy_timeout").scalar()
+                conn.exec_driver_sql(f"PRAGMA busy_timeout={int(self.busy_seconds * 1000)}")
+            try:
+                session.add_all([self.model(**row) for row in rows])
+                session.commit()
+            finally:
+                if sqlite:
+                    session.connection().exec_driver_sql(f"PRAGMA busy_timeout={int(before)}")
+                    session.commit()
+        self.commits += 1
