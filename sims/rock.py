@@ -207,12 +207,66 @@ class Drive:
         return self.y[:, None] + c.u_max * np.cumsum(rest, axis=1)
 
 
-def rock_passes(drive: Drive, cfg: RockConfig = CFG) -> dict:
+class LiveDrive:
+    """``Drive`` for the live run's few cars, in Python floats: the same draws from ``rng``
+    and the same arithmetic in the same order, so its cars follow ``Drive``'s exactly (the
+    contract suite checks it) at a fraction of the cost of many tiny numpy operations. The
+    policy is still asked in numpy, once per chunk."""
+
+    def __init__(self, policy, n: int, rng: np.random.Generator, cfg: RockConfig = CFG):
+        self.policy, self.rng, self.cfg = policy, rng, cfg
+        self.k = 0
+        self.y = (cfg.start_spread * rng.standard_normal(n)).tolist()
+        self.crashed = [False] * n
+        self.stopped_at = [-1] * n
+        self.plan = [[0.0] * cfg.horizon for _ in range(n)]
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.cfg.steps
+
+    def step(self) -> None:
+        c = self.cfg
+        n, i = len(self.y), self.k % c.execute
+        if i == 0:
+            obs = observe(np.full(n, self.k), np.array(self.y), c)
+            self.plan = self.policy(obs, self.rng).tolist()
+        z = self.rng.standard_normal(n).tolist()  # drawn for every car, as ``move`` does
+        self.k += 1
+        near = abs(self.k - c.rock_step) <= c.rock_half_length
+        reach = c.rock_half_width + c.car_half_width
+        for j in range(n):
+            if self.crashed[j]:              # a crashed car stays where it hit
+                continue
+            u = min(max(self.plan[j][i], -1.0), 1.0)
+            y = min(max(self.y[j] + c.u_max * u + c.noise * z[j], -1.0), 1.0)
+            self.y[j] = y
+            if near and abs(y) < reach:
+                self.crashed[j], self.stopped_at[j] = True, self.k
+
+    def planned_path(self) -> list[list[float]]:
+        """(n, m) as ``Drive.planned_path``, rounded to 3 places as the frame sends it."""
+        c = self.cfg
+        i = self.k % c.execute
+        if i == 0 or self.done:
+            return [[] for _ in self.y]
+        out = []
+        for y, plan in zip(self.y, self.plan):
+            total, row = 0.0, []
+            for u in plan[i:c.execute]:
+                total += u
+                row.append(round((y + c.u_max * total) * 1e3) / 1e3)
+            out.append(row)
+        return out
+
+
+def rock_passes(drive: Drive | LiveDrive, cfg: RockConfig = CFG) -> dict:
     """left / right = share of cars that passed the rock on that side without crashing."""
-    ok = ~drive.crashed
-    return {"crash_rate": round(float(drive.crashed.mean()), 4),
-            "left_fraction": round(float((ok & (drive.y < 0)).mean()), 4),
-            "right_fraction": round(float((ok & (drive.y > 0)).mean()), 4)}
+    crashed, y = np.asarray(drive.crashed), np.asarray(drive.y)
+    ok = ~crashed
+    return {"crash_rate": round(float(crashed.mean()), 4),
+            "left_fraction": round(float((ok & (y < 0)).mean()), 4),
+            "right_fraction": round(float((ok & (y > 0)).mean()), 4)}
 
 
 # ---- training -------------------------------------------------------------------------------
@@ -335,7 +389,7 @@ class RockSim(Sim):
         self.rng = np.random.default_rng(seed)
         self.running = self.p["policy"]
         # both params take effect at the next reset (a run keeps its cars and policy)
-        self.drive = Drive(self.policies[self.running], self.p["cars"], self.rng, self.cfg)
+        self.drive = LiveDrive(self.policies[self.running], self.p["cars"], self.rng, self.cfg)
 
     def step(self) -> dict:
         if not self.done:
@@ -344,13 +398,14 @@ class RockSim(Sim):
 
     def state(self) -> dict:
         d = self.drive
-        plan = d.planned_path()
+        k = d.k
         return {
-            "step": d.k, "y": np.round(d.y, 4).tolist(),
-            "crashed": d.crashed.tolist(),
-            "at": np.where(d.stopped_at >= 0, d.stopped_at, d.k).tolist(),
-            "plan": np.round(plan, 3).tolist(),
-            "replanned": d.k % self.cfg.execute == 0,
+            # round(v·10⁴)/10⁴ is numpy's rounding, so frames match the vectorised ``Drive``'s
+            "step": k, "y": [round(y * 1e4) / 1e4 for y in d.y],
+            "crashed": list(d.crashed),
+            "at": [s if s >= 0 else k for s in d.stopped_at],
+            "plan": d.planned_path(),
+            "replanned": k % self.cfg.execute == 0,
             "policy": self.running,
         }
 
@@ -361,7 +416,7 @@ class RockSim(Sim):
     def summary(self) -> dict:
         s = rock_passes(self.drive, self.cfg)
         n = len(self.drive.y)
-        return {"cars": n, "crashed": int(self.drive.crashed.sum()),
+        return {"cars": n, "crashed": sum(self.drive.crashed),
                 "left": int(round(s["left_fraction"] * n)),
                 "right": int(round(s["right_fraction"] * n)), "policy": self.running}
 

@@ -153,6 +153,68 @@ class World:
         self.history[:, -1, U_PREV] = u
 
 
+class LiveWorld:
+    """``World`` for the live episode's few robots, in Python floats: the same draws, the same
+    arithmetic in the same order, so it follows ``World`` exactly (the contract suite checks
+    it) at a fraction of the cost — a live step must fit 200 sessions at 30 fps on one core.
+    Positions and velocities are floats and ``obs`` holds each robot's latest senses; only the
+    first robot (the student's) keeps a history, in a ring buffer written twice so that the
+    last K entries are always one contiguous numpy view (``history``, what the student reads).
+    """
+
+    def __init__(self, noise: dict[str, np.ndarray], cfg: WindConfig):
+        self.cfg = cfg
+        self.gusts = noise["gust"].tolist()
+        self.sensor = noise["sensor"].tolist()
+        n = len(self.gusts)
+        self.x, self.v = [0.0] * n, [0.0] * n
+        self.k = 0
+        self.obs = self._sense()
+        K = cfg.history
+        self._ring = np.zeros((1, 2 * K, 3))
+        self._ring[0, :, :2] = self.obs[0]
+        self._head = 0                  # the window is _ring[:, head:head + K]
+        gain = lqr_gain(cfg)
+        k0, k1 = float(gain[0]), float(gain[1])
+        for _ in range(K):
+            self.step([expert_scalar(xo, vo, 0.0, k0, k1, cfg.u_max) for xo, vo in self.obs],
+                      [0.0] * n)
+
+    @property
+    def t(self) -> int:
+        return self.k - self.cfg.history
+
+    @property
+    def history(self) -> np.ndarray:
+        """(1, K, 3) the first robot's last K (sensed x, sensed v, action), oldest first."""
+        return self._ring[:, self._head:self._head + self.cfg.history]
+
+    def _sense(self) -> list[list[float]]:
+        sx, sv, k = self.cfg.sensor_x, self.cfg.sensor_v, self.k
+        return [[x + sx * s[k][0], v + sv * s[k][1]]
+                for x, v, s in zip(self.x, self.v, self.sensor)]
+
+    def step(self, u: list[float], wind: list[float]) -> None:
+        cfg, k = self.cfg, self.k
+        dt, u_max = cfg.dt, cfg.u_max
+        u = [min(max(a, -u_max), u_max) for a in u]
+        for j in range(len(u)):
+            v = self.v[j] + dt * (u[j] + wind[j] + self.gusts[j][k])
+            self.x[j], self.v[j] = self.x[j] + dt * v, v
+        self.k += 1
+        self.obs = self._sense()
+        ring, h, K = self._ring, self._head, cfg.history
+        xo, vo = self.obs[0]
+        for i in (h, h + K):            # the oldest slot and its mirror become the newest
+            ring[0, i, 0], ring[0, i, 1], ring[0, i, 2] = xo, vo, u[0]
+        self._head = (h + 1) % K
+
+
+def expert_scalar(x: float, v: float, w: float, k0: float, k1: float, u_max: float) -> float:
+    """``expert_action`` for one robot, in floats."""
+    return min(max(-w - k0 * x - k1 * v, -u_max), u_max)
+
+
 def make_noise(rng: np.random.Generator, n: int, cfg: WindConfig,
                steps: int | None = None) -> dict[str, np.ndarray]:
     """Gusts and sensor noise for n episodes, drawn once so every policy meets the same ones."""
@@ -351,6 +413,7 @@ class WindSim(Sim):
             "memoryless": Student(models["memoryless"], self.teacher, 1, 2),
             "history_bc": Student(models["history_bc"], self.teacher, self.cfg.history, 3),
         }
+        self.teacher_gain = (float(self.teacher.gain[0]), float(self.teacher.gain[1]))
 
     def scene(self) -> dict:
         return {"dt": self.cfg.dt, "steps": self.cfg.steps, "lateral_range": 0.5,
@@ -359,20 +422,20 @@ class WindSim(Sim):
     # ---- live episode: the robot (student) and the teacher's ghost share start and gusts ----
     def start(self, seed: int) -> None:
         noise = make_noise(np.random.default_rng(seed), 1, self.cfg)
-        self.world = World({k: np.repeat(a, 2, axis=0) for k, a in noise.items()}, self.cfg)
+        self.world = LiveWorld({k: np.repeat(a, 2, axis=0) for k, a in noise.items()}, self.cfg)
         self.estimate = float(self.students[self.p["student"]].estimate(self.world.history[:1])[0])
         self.err: list[tuple[float, float]] = []
 
     def step(self) -> dict:
         if self.done:
             return self.state()
-        w = float(self.p["wind"])
-        robot = self.world.history[:1]  # the robot's senses only
-        u_robot, w_hat = self.students[self.p["student"]].act(robot)
-        u_ghost = self.teacher.act(self.world.history[1:, -1, :2], np.array([w]))
-        self.world.step(np.concatenate([u_robot, u_ghost]), np.full(2, w))
+        w, world, cfg = float(self.p["wind"]), self.world, self.cfg
+        k0, k1 = self.teacher_gain
+        u_robot, w_hat = self.students[self.p["student"]].act(world.history)  # senses only
+        xg, vg = world.obs[1]
+        world.step([float(u_robot[0]), expert_scalar(xg, vg, w, k0, k1, cfg.u_max)], [w, w])
         self.estimate = float(w_hat[0])
-        self.err.append((abs(float(self.world.x[0])), abs(float(self.world.x[1]))))
+        self.err.append((abs(world.x[0]), abs(world.x[1])))
         return self.state()
 
     def state(self) -> dict:

@@ -237,3 +237,57 @@ def test_roads_live_step_equals_the_vectorised_step(make_sim, seed, epsilon, met
         assert (sim.E, sim.Psi, sim.s) == (int(E[0]), int(Psi[0]), int(s[0]))
         assert live["crashed"] == bool(abs(E[0]) > road.CFG.crash_width)
     assert sim.done
+
+
+def _wind_reference(sim, params: dict, seed: int):
+    """The live wind episode as the vectorised ``World`` drives it (robot and ghost as a batch
+    of two, the students and the teacher called on arrays): its frame after every step."""
+    from sims import wind
+    noise = wind.make_noise(np.random.default_rng(seed), 1, sim.cfg)
+    world = wind.World({k: np.repeat(a, 2, axis=0) for k, a in noise.items()}, sim.cfg)
+    student, w = sim.students[params["student"]], params["wind"]
+    assert np.array_equal(world.history[:1], sim.world.history)
+    while world.t < sim.cfg.steps:
+        u_robot, w_hat = student.act(world.history[:1])
+        u_ghost = sim.teacher.act(world.history[1:, -1, :2], np.array([w]))
+        world.step(np.concatenate([u_robot, u_ghost]), np.full(2, w))
+        yield {"t": world.t, "x": wind.r4(world.x[0]), "ghost": wind.r4(world.x[1]),
+               "wind": wind.r4(w), "estimate": wind.r4(w_hat[0]), "student": params["student"]}
+    assert np.array_equal(world.history[:1], sim.world.history)
+
+
+def _rock_reference(sim, params: dict, seed: int):
+    """The live rock run as the vectorised ``Drive`` drives it: its frame after every step."""
+    from sims import rock
+    d = rock.Drive(sim.policies[params["policy"]], params["cars"], np.random.default_rng(seed),
+                   sim.cfg)
+    while not d.done:
+        d.step()
+        yield {"step": d.k, "y": np.round(d.y, 4).tolist(), "crashed": d.crashed.tolist(),
+               "at": np.where(d.stopped_at >= 0, d.stopped_at, d.k).tolist(),
+               "plan": np.round(d.planned_path(), 3).tolist(),
+               "replanned": d.k % sim.cfg.execute == 0, "policy": params["policy"]}
+
+
+LIVE_REFERENCES = {"wind": _wind_reference, "rock": _rock_reference}
+
+
+@pytest.mark.parametrize("sim_id, params, seed", [
+    ("wind", {"student": "history", "wind": 0.8}, 0),
+    ("wind", {"student": "memoryless", "wind": -1.2}, 3),
+    ("wind", {"student": "history", "wind": 1.5}, 7),
+    ("rock", {"policy": "mean", "cars": 6}, 0),
+    ("rock", {"policy": "multimodal", "cars": 12}, 3),
+    ("rock", {"policy": "multimodal", "cars": 1}, 5),
+])
+def test_a_live_step_in_floats_equals_the_vectorised_step(make_sim, sim_id, params, seed):
+    """The live episode of these sims steps one robot or a few cars in plain Python floats (a
+    step must fit 200 sessions at 30 fps); driving the vectorised functions that ``evaluate``
+    uses with the same seed gives the same frames, exactly, step by step to the end."""
+    sim = make_sim(sim_id)
+    sim.reset(params, seed)
+    steps = 0
+    for expected in LIVE_REFERENCES[sim_id](sim, params, seed):
+        assert sim.step() == expected, f"step {steps + 1} differs"
+        steps += 1
+    assert sim.done and steps > 40
