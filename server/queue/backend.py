@@ -15,6 +15,7 @@ import asyncio
 import logging
 import math
 import threading
+import time
 from datetime import timedelta
 from typing import Any
 
@@ -40,6 +41,8 @@ WAIT_SECONDS = 60.0
 POLL_SECONDS = 1.0
 #: jobs waiting for a worker before new submissions are refused with 429
 MAX_QUEUED = 200
+#: how long this process trusts its last look at the workers' heartbeats and the queue length
+CACHE_SECONDS = 1.0
 #: wall-clock seconds of grading per student per sliding minute (as local grading)
 STUDENT_SECONDS_PER_MINUTE = 20.0
 
@@ -54,6 +57,7 @@ class QueueGrading:
         self._waiters: dict[int, tuple[asyncio.AbstractEventLoop, asyncio.Event]] = {}
         self._lock = threading.Lock()
         self._listener: Listener | None = None
+        self._cache: dict[str, tuple[float, Any]] = {}
 
     def start(self) -> None:
         self._listener = Listener(self.db.engine.url, [jobs.DONE_CHANNEL], self._done)
@@ -76,8 +80,21 @@ class QueueGrading:
 
     # ---- admission and enqueue (on a thread) ---------------------------------------------
 
+    def _cached(self, name: str, fn):
+        """``fn()``, looked up at most once a second (worker liveness, the queue's length)."""
+        now = time.monotonic()
+        hit = self._cache.get(name)
+        if hit is None or now - hit[0] > CACHE_SECONDS:
+            hit = (now, fn())
+            self._cache[name] = hit
+        return hit[1]
+
+    def _queued(self) -> int:
+        with self.db.session() as s:
+            return s.scalar(select(func.count()).where(GradeJob.state == QUEUED))
+
     def _enqueue(self, lab_id: str, code: str, student_id: str, address: str) -> tuple[int, str]:
-        if not live_nodes(self.db, "worker"):
+        if not self._cached("workers", lambda: live_nodes(self.db, "worker")):
             raise HTTPException(503, "Grading is unavailable: no grade worker is running "
                                      "(the host starts them with `lecture grade-worker`). Your "
                                      "code was not stored; keep your draft and try again later.")
@@ -98,8 +115,7 @@ class QueueGrading:
                                          f"the last minute (the limit is "
                                          f"{STUDENT_SECONDS_PER_MINUTE:g} s); try again in a "
                                          f"minute.", headers={"Retry-After": "60"})
-            queued = s.scalar(select(func.count()).where(GradeJob.state == QUEUED))
-            if queued >= MAX_QUEUED:
+            if self._cached("queued", self._queued) >= MAX_QUEUED:
                 raise HTTPException(429, "The graders are busy with other students' "
                                          "submissions; try again in a few seconds.",
                                     headers={"Retry-After": "5"})

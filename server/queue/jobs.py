@@ -54,26 +54,32 @@ def enqueue(session: Session, *, submission_id: str, lab_id: str, student_id: st
 
 
 def claim(db: Database, worker: str) -> GradeJob | None:
-    """Take the oldest queued job for ``worker`` (marked running, its attempt counted), or None."""
-    now = time.time()
+    """Take the oldest queued job for ``worker`` (marked running, its attempt counted), or None.
+
+    One statement: the oldest queued row not locked by another claimer, updated in place. Its
+    commit need not wait for the disk: a claim lost in a crash leaves the job queued, and the
+    job would be graded again (its result is stored once, by ``finish``)."""
+    oldest = (select(GradeJob.id).where(GradeJob.state == QUEUED).order_by(GradeJob.id)
+              .limit(1).with_for_update(skip_locked=True).scalar_subquery())
     with db.session() as s:
-        job_id = s.scalar(select(GradeJob.id).where(GradeJob.state == QUEUED)
-                          .order_by(GradeJob.id).limit(1).with_for_update(skip_locked=True))
-        if job_id is None:
-            s.rollback()
-            return None
-        taken = s.execute(update(GradeJob)
-                          .where(GradeJob.id == job_id, GradeJob.state == QUEUED)
-                          .values(state=RUNNING, worker=worker, attempts=GradeJob.attempts + 1,
-                                  started_at=utcnow(), heartbeat_at=now)).rowcount
+        _no_fsync(s)
+        job = s.scalars(update(GradeJob)
+                        .where(GradeJob.id == oldest, GradeJob.state == QUEUED)
+                        .values(state=RUNNING, worker=worker, attempts=GradeJob.attempts + 1,
+                                started_at=utcnow(), heartbeat_at=time.time())
+                        .returning(GradeJob)).first()
         s.commit()
-        if not taken:
-            return None
-        return s.get(GradeJob, job_id, populate_existing=True)
+        return job
+
+
+def _no_fsync(s: Session) -> None:
+    if s.get_bind().dialect.name == "postgresql":
+        s.execute(text("SET LOCAL synchronous_commit = off"))
 
 
 def heartbeat(db: Database, worker: str) -> None:
     with db.session() as s:
+        _no_fsync(s)
         s.execute(update(GradeJob).where(GradeJob.worker == worker, GradeJob.state == RUNNING)
                   .values(heartbeat_at=time.time()))
         s.commit()

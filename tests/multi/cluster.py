@@ -73,6 +73,7 @@ class Cluster:
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     http_port: int = 0
     https_port: int = 0
+    token: str = TOKEN
 
     @property
     def url(self) -> str:
@@ -86,7 +87,7 @@ class Cluster:
         return open(self.root / f"{name}.log", "ab")
 
     def _env(self) -> dict:
-        return dict(os.environ, LECTURE_INSTRUCTOR_TOKEN=TOKEN, PYTHONUNBUFFERED="1")
+        return dict(os.environ, LECTURE_INSTRUCTOR_TOKEN=self.token, PYTHONUNBUFFERED="1")
 
     def start_app(self, node: str) -> None:
         data = self.root / node
@@ -106,9 +107,11 @@ class Cluster:
         self.procs[node] = subprocess.Popen(cmd, cwd=ROOT, env=self._env(),
                                             stdout=self._log(node), stderr=subprocess.STDOUT)
 
-    def start_worker(self, name: str = "worker", jobs: int = 2) -> None:
+    def start_worker(self, name: str = "worker", jobs: int = 2, dev_grader: bool = False) -> None:
         cmd = [sys.executable, "-m", "server.cli", "grade-worker", "--database-url",
                self.database_url, "--jobs", str(jobs), "--name", f"{name}-{time.time_ns()}"]
+        if dev_grader:
+            cmd.append("--dev-grader")
         self.procs[name] = subprocess.Popen(cmd, cwd=ROOT, env=self._env(),
                                             stdout=self._log(name), stderr=subprocess.STDOUT)
 
