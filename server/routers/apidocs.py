@@ -8,6 +8,7 @@ small script served here, so a Content-Security-Policy without `unsafe-inline` a
 """
 from __future__ import annotations
 
+import functools
 import importlib.resources
 from html import escape
 
@@ -40,8 +41,21 @@ window.ui = SwaggerUIBundle({
 """
 
 
+#: ReDoc's footer shows a logo fetched from its makers' CDN; the page points it here instead
+REDOC_LOGO_CDN = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+REDOC_MARK_SVG = ('<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 16 16">'
+                  '<circle cx="8" cy="8" r="6" fill="none" stroke="#888" stroke-width="2"/></svg>')
+
+
 def _asset_dir():
     return importlib.resources.files("fastapi_offline") / "static"
+
+
+@functools.cache
+def _redoc_bundle() -> bytes:
+    """ReDoc's bundle with its one outside address (the footer logo) pointed at this app."""
+    js = (_asset_dir() / "redoc.standalone.js").read_bytes()
+    return js.replace(REDOC_LOGO_CDN.encode(), f"{ASSETS_URL}/redoc-mark.svg".encode())
 
 
 def _title(request: Request) -> str:
@@ -96,6 +110,18 @@ def redoc(request: Request) -> HTMLResponse:
 def swagger_init() -> Response:
     return Response(SWAGGER_INIT_JS, media_type="text/javascript; charset=utf-8",
                     headers={"Cache-Control": "public, max-age=3600"})
+
+
+@router.get(ASSETS_URL + "/redoc.standalone.js")
+def redoc_bundle() -> Response:
+    return Response(_redoc_bundle(), media_type=ASSET_FILES["redoc.standalone.js"],
+                    headers={"Cache-Control": "public, max-age=86400"})
+
+
+@router.get(ASSETS_URL + "/redoc-mark.svg")
+def redoc_mark() -> Response:
+    return Response(REDOC_MARK_SVG, media_type="image/svg+xml",
+                    headers={"Cache-Control": "public, max-age=86400"})
 
 
 @router.get(ASSETS_URL + "/{name}")

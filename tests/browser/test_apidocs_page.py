@@ -37,7 +37,4 @@ def test_docs_render_offline(browser, live_server, path, ready):
     finally:
         context.close()
     assert not outside, f"{path} tried to reach {outside}"
-    # ReDoc's footer always asks for its vendor's logo; the page's CSP blocks it before any
-    # request leaves (it never reaches the route above), so that one report is expected
-    errors = [e for e in errors if "cdn.redoc.ly/redoc/logo-mini.svg" not in e]
-    assert not errors, errors
+    assert not errors, errors   # ReDoc's footer logo too is served by the app

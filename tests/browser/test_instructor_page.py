@@ -190,7 +190,7 @@ def test_a_wrong_token_is_refused_and_asked_again(browser, class_server):
         context.close()
 
 
-PAGES = ["/", *(f"/chapters/{c.id}" for c in content.chapters()), "/instructor", "/docs"]
+PAGES = ["/", *(f"/chapters/{c.id}" for c in content.chapters()), "/instructor", "/docs", "/redoc"]
 
 
 def test_every_page_satisfies_the_csp(browser, class_server):
