@@ -9,7 +9,7 @@ PIPQ   := $(PIP) install --quiet --disable-pip-version-check
 HOST   ?= 127.0.0.1
 PORT   ?= 8000
 
-.PHONY: serve test train bench clean
+.PHONY: serve test test-fast lint train bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,15 @@ train: $(VENV)/.installed
 
 test: $(VENV)/.installed-test
 	$(BIN)/pytest
+
+# the quick tier while working: no browser, no long statistical runs (about a minute)
+test-fast: $(VENV)/.installed-test
+	$(BIN)/pytest -m "not slow and not browser"
+
+# style and types, as CI checks them
+lint: $(VENV)/.installed-test
+	$(BIN)/ruff check server sims labs tests
+	$(BIN)/mypy
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python tests/bench/bench_sessions.py
