@@ -45,17 +45,18 @@ PAGE_HEADERS = {
 
 #: the page's Content-Security-Policy. Viser's single-file client unpacks itself: a zstd
 #: decoder in WebAssembly inflates the bundle, which then runs as an inline module script, so
-#: this one page (vendor code only, nothing a user wrote) needs inline scripts, WebAssembly
-#: and (somewhere in its bundle) string evaluation;
+#: this one page (vendor code only, nothing a user wrote) needs inline scripts, WebAssembly,
+#: string evaluation, and scripts and workers from data: URLs (without these its 3-D labels
+#: silently vanish);
 #: everything else stays as strict as the app's own pages.
 PAGE_CSP = "; ".join([
     "default-src 'self'",
-    "script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob:",
+    "script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob: data:",
     "style-src 'self' 'unsafe-inline'",
     "img-src 'self' data: blob:",
     "font-src 'self' data:",
     "connect-src 'self' data: blob:",
-    "worker-src 'self' blob:",
+    "worker-src 'self' blob: data:",
     "object-src 'none'",
     "base-uri 'none'",
     "form-action 'none'",

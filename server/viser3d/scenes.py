@@ -156,7 +156,7 @@ class BenchView(SceneView):
     def camera_pose(self):
         s = self.static
         mid = 0.5 * float(s["length"])
-        return (mid, -5.0, 9.3), (mid, 0.3, 0.0)
+        return (mid, -6.0, 11.5), (mid, 0.3, 0.0)
 
     def legend_text(self) -> str:
         return ("**Colours** — teal: where the two demonstrators drove (one per fork); "
@@ -181,7 +181,7 @@ class BenchView(SceneView):
         half = float(s.get("band_half_width", 0.12))
         for fork, path in s["expert_paths"].items():
             v, f = ribbon(np.asarray(path, dtype=np.float32), half, 0.012)
-            sc.add_mesh_simple(f"/expert/{fork}", v, f, color=TEAL, side="double",
+            sc.add_mesh_simple(f"/expert/{fork}", v, f, color=TEAL, opacity=0.9, side="double",
                                cast_shadow=False, receive_shadow=False)
         right_path = np.asarray(s["expert_paths"]["right"])
         p0 = right_path[np.argmin(np.abs(right_path[:, 0] - 0.6 * float(s["rock"]["x"])))]

@@ -57,7 +57,16 @@ def share_of(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> float
     return float((d <= tol).mean())
 
 
-def shoot(chromium, live, url: str, name: str) -> np.ndarray:
+def labels_share(scene: np.ndarray, surface: tuple[int, int, int]) -> float:
+    """The share of white pixels (Viser's label boxes) over the lane or track, found by its
+    colour; without labels that region has none (the white sky lies outside it)."""
+    where = np.abs(scene.astype(int) - np.array(surface)).max(-1) < 30
+    rows, cols = np.flatnonzero(where.any(1)), np.flatnonzero(where.any(0))
+    box = scene[max(rows[0] - 40, 0):rows[-1] + 40, cols[0]:cols[-1]]
+    return float((box.min(-1) >= 250).mean())
+
+
+def shoot(chromium, live, url: str, name: str, settled=lambda img: True) -> np.ndarray:
     from PIL import Image
 
     context = chromium.new_context(viewport={"width": 1280, "height": 720})
@@ -73,11 +82,16 @@ def shoot(chromium, live, url: str, name: str) -> np.ndarray:
     page.wait_for_timeout(1500)
     SCREENS.mkdir(parents=True, exist_ok=True)
     path = SCREENS / f"viser-{name}.png"
-    page.screenshot(path=str(path), timeout=60_000)
+    for _ in range(4):                       # a loaded machine may need a few more frames
+        page.screenshot(path=str(path), timeout=60_000)
+        img = np.asarray(Image.open(path).convert("RGB"))
+        if settled(img[:, :900]):
+            break
+        page.wait_for_timeout(4000)
     context.close()
     csp = [e for e in errors if "Content Security Policy" in e]
     assert not csp, csp
-    return np.asarray(Image.open(path).convert("RGB"))
+    return img
 
 
 def test_the_bench_scene_renders_lane_rock_band_car_and_plan(live, chromium, loop):
@@ -91,7 +105,8 @@ def test_the_bench_scene_renders_lane_rock_band_car_and_plan(live, chromium, loo
     b, state, url = loop(prepare())
     try:
         assert state["plan"] and not state["failure"]
-        img = shoot(chromium, live, url, "bench")
+        img = shoot(chromium, live, url, "bench",
+                    lambda im: labels_share(im, (190, 186, 176)) > 0.005)
         scene = img[:, :900]                 # the 3-D view, left of Viser's panel
         assert share_of(scene, TEAL) > 0.004, "the expert band is missing"
         assert share_of(scene, RED) > 0.001, "the rock is missing"
@@ -100,6 +115,7 @@ def test_the_bench_scene_renders_lane_rock_band_car_and_plan(live, chromium, loo
         lane = np.abs(scene.astype(int) - np.array([190, 186, 176])).max(-1) < 30
         cols = np.flatnonzero(lane.any(axis=0))
         assert cols.size and cols[-1] - cols[0] > 0.6 * scene.shape[1]
+        assert labels_share(scene, (190, 186, 176)) > 0.005, "the labels are missing"
     finally:
         loop(b.close())
 
@@ -114,12 +130,14 @@ def test_the_wind_scene_renders_robot_teacher_and_both_winds(live, chromium, loo
         return w, state, url
     w, state, url = loop(prepare())
     try:
-        img = shoot(chromium, live, url, "wind")
+        img = shoot(chromium, live, url, "wind",
+                    lambda im: labels_share(im, (222, 219, 210)) > 0.003)
         scene = img[:, :900]
         assert share_of(scene, TEAL) > 0.0005, "the teacher, its track or the true wind is missing"
         assert share_of(scene, WARM) > 0.0008, "the robot, its track or its estimate is missing"
         field = share_of(scene, (132, 146, 168))
         assert field > 0.002, "the wind field is missing"
+        assert labels_share(scene, (222, 219, 210)) > 0.003, "the labels are missing"
     finally:
         loop(w.close())
 
