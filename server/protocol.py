@@ -115,6 +115,8 @@ class CommandSpec(_Msg):
     """the sim's params may be given too (the episode's values stand in for the others)"""
     returns_state: bool = False
     """the command changes the live episode: it is paused, and a fresh ``frame`` follows"""
+    then_run: bool = False
+    """the page runs the episode after the command's fresh ``frame`` (a state command only)"""
     server: bool = False
     """handled by the server rather than the sim (e.g. a 3-D view)"""
 
@@ -161,11 +163,66 @@ class Ready(_Msg):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
 
+#: how a socket's frames are encoded, chosen by the client when it connects
+#: (``/ws/sims/{id}?frames=delta``): ``full`` (v1: every frame carries the whole ``state``) or
+#: ``delta`` (added to v1): after a full frame, a frame carries only what changed — see ``Frame``
+FrameEncoding = Literal["full", "delta"]
+FRAME_ENCODINGS: tuple[str, ...] = FrameEncoding.__args__  # type: ignore[attr-defined]
+
+
 class Frame(_Msg):
-    """One step of the episode: ``state`` is the sim's JSON snapshot."""
+    """One step of the episode: ``state`` is the sim's JSON snapshot.
+
+    On a ``delta`` socket a frame either carries the whole ``state`` (the first of an episode,
+    and after a command), or is a delta on the frame before it: ``changes`` holds the keys
+    whose value changed (the others are as before), and ``append`` the lists that grew by
+    items at their end, as those new items only (a trail is sent a point at a time).
+    ``apply_frame`` (and ``applyFrame`` in static/js/simstate.js) rebuilds the state."""
     type: Literal["frame"] = "frame"
     step: int
-    state: dict[str, Any]
+    state: dict[str, Any] | None = None
+    changes: dict[str, Any] | None = None
+    append: dict[str, list[Any]] | None = None
+
+
+def frame_delta(prev: dict[str, Any] | None, state: dict[str, Any]) -> dict[str, Any] | None:
+    """``{"changes": ..., "append": ...}`` that turn ``prev`` into ``state``, or None when only
+    a full frame can (no previous state, or a key left). ``prev`` must be a copy (``snapshot``):
+    a sim may return the same list object, grown, every step."""
+    if prev is None or prev.keys() - state.keys():
+        return None
+    changes: dict[str, Any] = {}
+    append: dict[str, list[Any]] = {}
+    for key, value in state.items():
+        old = prev.get(key, _MISSING)
+        if old is _MISSING or type(old) is not type(value):
+            changes[key] = value
+        elif isinstance(value, list) and len(value) > len(old) and len(old) > 0 \
+                and value[:len(old)] == old:
+            append[key] = value[len(old):]
+        elif value != old:
+            changes[key] = value
+    return {"changes": changes, "append": append}
+
+
+def snapshot(state: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a state that later steps cannot change (lists copied one level deep)."""
+    return {k: list(v) if isinstance(v, list) else v for k, v in state.items()}
+
+
+def apply_frame(prev: dict[str, Any] | None, frame: dict[str, Any]) -> dict[str, Any]:
+    """The state a received ``frame`` message stands for, given the state before it."""
+    if frame.get("state") is not None:
+        return frame["state"]
+    if prev is None:
+        raise BadMessage("a delta frame arrived before any full frame")
+    state = {**prev, **(frame.get("changes") or {})}
+    for key, items in (frame.get("append") or {}).items():
+        state[key] = [*prev[key], *items]
+    return state
+
+
+_MISSING = object()
 
 
 class Done(_Msg):

@@ -21,6 +21,7 @@ import asyncio
 import enum
 import logging
 import secrets
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,6 +37,19 @@ log = logging.getLogger("lecture.sessions")
 
 #: evaluations and other commands share a small pool: the event loop keeps the frames going
 _command_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sim-command")
+
+#: a send that cannot be written for this long (the client stopped reading its socket and the
+#: transport's buffer is full) ends the session: the server never buffers without bound
+SEND_TIMEOUT_S = 10.0
+
+
+class CommandCancelled(Exception):
+    """Raised inside a command's worker thread at its next progress report once the session
+    that asked for it has gone: the work stops instead of running on for nobody."""
+
+
+class SlowClient(Exception):
+    """The client did not take a message within ``SEND_TIMEOUT_S``."""
 
 EPISODE_OVER = "the episode has ended; send reset to start another"
 
@@ -63,11 +77,23 @@ class ServerCommand:
                 "with_params": False, "returns_state": False, "server": True}
 
 
+_manifests: dict[tuple, tuple[tuple, dict]] = {}
+
+
 def manifest_with(sim_cls: type[Sim], server_commands: dict[str, ServerCommand] | None) -> dict:
-    """A sim's manifest plus the server's own commands for it (``server: true``)."""
-    m = sim_cls.manifest()
-    m["commands"].update({name: c.spec() for name, c in (server_commands or {}).items()})
-    return m
+    """A sim's manifest plus the server's own commands for it (``server: true``).
+
+    Built once per sim and set of server commands (building it publishes JSON Schemas, several
+    milliseconds — too much for each of a class's sockets opening at once); callers must treat
+    the result as read-only."""
+    commands = server_commands or {}
+    key = (sim_cls, tuple(commands))
+    held = _manifests.get(key)
+    if held is None or any(a is not b for a, b in zip(held[0], commands.values())):
+        m = sim_cls.manifest()
+        m["commands"].update({name: c.spec() for name, c in commands.items()})
+        held = _manifests[key] = (tuple(commands.values()), m)
+    return held[1]
 
 
 class SimSession:
@@ -75,8 +101,16 @@ class SimSession:
                  on_run: Callable[[], Awaitable[None]] | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  server_commands: dict[str, ServerCommand] | None = None,
-                 observers: list[Any] | None = None):
+                 observers: list[Any] | None = None, frames: P.FrameEncoding = "full",
+                 send_timeout: float | None = None):
         self.ws = ws
+        #: ``delta``: frames after the first of an episode carry only what changed (SPEC §5
+        #: addition; the client asks for it when it connects)
+        self.frames = frames
+        self.send_timeout = SEND_TIMEOUT_S if send_timeout is None else send_timeout
+        self._last_state: dict | None = None   # what the client holds (delta frames)
+        self._gone = threading.Event()         # set when the session ends: commands stop
+        self._dropped: asyncio.Future | None = None  # set (by a stuck send) to end serve()
         self.sim_cls = sim_cls
         self.models_for = models_for
         self.on_run = on_run
@@ -128,15 +162,28 @@ class SimSession:
         text = P.dump(msg)
         async with self._send_lock:
             if self.ws.application_state == WebSocketState.CONNECTED:
-                await self.ws.send_text(text)
+                try:
+                    await asyncio.wait_for(self.ws.send_text(text), self.send_timeout)
+                except asyncio.TimeoutError:
+                    raise SlowClient(f"no message taken for {self.send_timeout:g} s") from None
 
     async def error(self, code: str, message: str) -> None:
         await self.send(P.Error(code=code, message=message))
 
-    async def send_frame(self, state: dict) -> None:
+    async def send_frame(self, state: dict, full: bool = False) -> None:
+        """Send the episode's frame; on a ``delta`` socket only what changed since the last
+        one, unless ``full`` (a new episode, or a command changed the state)."""
         assert self.sim is not None
         self.notify("on_frame", self.sim, self.step_no, state)
-        await self.send(P.Frame(step=self.step_no, state=state))
+        if self.frames != "delta":
+            await self.send(P.Frame(step=self.step_no, state=state))
+            return
+        delta = None if full else P.frame_delta(self._last_state, state)
+        self._last_state = P.snapshot(state)
+        if delta is None:
+            await self.send(P.Frame(step=self.step_no, state=state))
+        else:
+            await self.send(P.Frame(step=self.step_no, **delta))
 
     def _progress_sender(self, command: str) -> Callable[..., None]:
         loop = asyncio.get_running_loop()
@@ -144,16 +191,43 @@ class SimSession:
         def progress(task: str, done: int, total: int, data: dict | None = None) -> None:
             msg = P.Progress(task=task, done=int(done), total=int(total), data=data,
                              kind="command", command=command)
-            loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self.send(msg)))
+            if self._gone.is_set():
+                raise CommandCancelled(f"{command}: the session closed")
+            loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._send_quietly(msg)))
         return progress
 
+    async def _send_quietly(self, msg: P._Msg) -> None:
+        """A send from a callback: a closed or stuck socket is noticed by the session itself."""
+        try:
+            await self.send(msg)
+        except (SlowClient, WebSocketDisconnect, RuntimeError, OSError):
+            pass
+
     # ---- lifecycle ------------------------------------------------------------------------
+    def _drop(self, reason: BaseException) -> None:
+        """End the session from one of its tasks (a client that stopped reading)."""
+        if self._dropped is not None and not self._dropped.done():
+            self._dropped.set_exception(reason)
+
+    async def _receive(self) -> dict:
+        """The next ASGI receive event, or SlowClient once a task has dropped the session."""
+        assert self._dropped is not None
+        if self._dropped.done():
+            return self._dropped.result()
+        receive = asyncio.ensure_future(self.ws.receive())
+        await asyncio.wait({receive, self._dropped}, return_when=asyncio.FIRST_COMPLETED)
+        if receive.done():
+            return receive.result()
+        receive.cancel()
+        return self._dropped.result()   # raises SlowClient
+
     async def serve(self) -> None:
         await self.ws.accept()
+        self._dropped = asyncio.get_running_loop().create_future()
         try:
             def on_progress(task: str, done: int, total: int) -> None:
-                asyncio.ensure_future(self.send(P.Progress(task=task, done=done, total=total,
-                                                           kind="training")))
+                asyncio.ensure_future(self._send_quietly(P.Progress(
+                    task=task, done=done, total=total, kind="training")))
             loader = asyncio.ensure_future(self.models_for(self.sim_cls.id, on_progress))
             # keep reading while the models load, so a closed tab or a flood is noticed
             while not loader.done():
@@ -175,11 +249,19 @@ class SimSession:
                                     schema=manifest["params"], commands=self.command_names(),
                                     scene=self.sim.scene(), manifest=manifest))
             while True:
-                raw = await self.ws.receive()
+                raw = await self._receive()
                 if not await self._handle_raw(raw):
                     return
         except WebSocketDisconnect:
             pass
+        except SlowClient as e:
+            log.warning("sim session %s dropped: the client stopped reading (%s)",
+                        self.sim_cls.id, e)
+            await self._cleanup()
+            try:  # the close frame may not get through either: don't wait for it long
+                await asyncio.wait_for(self.ws.close(1008), 1.0)
+            except (asyncio.TimeoutError, RuntimeError, OSError):
+                pass
         except Exception:
             log.exception("sim session %s crashed", self.sim_cls.id)
             await self._close(1011)
@@ -188,6 +270,7 @@ class SimSession:
             self.notify("on_close")
 
     async def _cleanup(self) -> None:
+        self._gone.set()
         for task in (self.run_task, self.command_task):
             if task is not None and not task.done():
                 task.cancel()
@@ -271,7 +354,7 @@ class SimSession:
             self.step_no = 0
             self.phase = Phase.IDLE
             self.notify("on_reset", sim)
-            await self.send_frame(state)
+            await self.send_frame(state, full=True)
         elif isinstance(msg, P.Run):
             if self.phase is Phase.DONE:
                 await self.error("episode_over", EPISODE_OVER)
@@ -341,8 +424,19 @@ class SimSession:
                     await asyncio.sleep(0)
         except (WebSocketDisconnect, RuntimeError):
             self.phase = Phase.IDLE
+        except SlowClient as e:
+            self.phase = Phase.IDLE
+            self._drop(e)
 
     async def _command(self, name: str, args: dict) -> None:
+        try:
+            await self._run_command(name, args)
+        except SlowClient as e:
+            self._drop(e)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+
+    async def _run_command(self, name: str, args: dict) -> None:
         sim = self.sim
         assert sim is not None
         progress = self._progress_sender(name)
@@ -352,9 +446,17 @@ class SimSession:
         target = sim if live else self.sim_cls(self.models)
         if not live:
             target.p = dict(sim.p)
+
+        def work() -> dict:
+            if self._gone.is_set():   # queued behind other sessions' work, and now unwanted
+                raise CommandCancelled(f"{name}: the session closed")
+            return target.command(name, args, progress)
+
         loop = asyncio.get_running_loop()
         try:
-            data = await loop.run_in_executor(_command_pool, target.command, name, args, progress)
+            data = await loop.run_in_executor(_command_pool, work)
+        except CommandCancelled:
+            return
         except (CommandError, ParamError) as e:
             await self.error("bad_params", str(e))
             return
@@ -367,9 +469,17 @@ class SimSession:
             # a state command may start a new episode (e.g. a fresh batch of samples)
             self.phase = Phase.DONE if sim.done else (
                 Phase.IDLE if self.phase is Phase.DONE else self.phase)
-            await self.send_frame(sim.state())
+            await self.send_frame(sim.state(), full=True)
 
     async def _server_command(self, name: str, args: dict) -> None:
+        try:
+            await self._run_server_command(name, args)
+        except SlowClient as e:
+            self._drop(e)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+
+    async def _run_server_command(self, name: str, args: dict) -> None:
         try:
             data = await self.server_commands[name].handler(self, args)
         except (CommandError, ParamError) as e:

@@ -394,3 +394,90 @@ def test_live_sessions_say_since_and_whether_running(ws_client):
         while recv(ws)["step"] <= 1:
             pass
         assert entry["running"] is False
+
+
+# ---- frames that carry only what changed ----------------------------------------------------
+
+def _stepped(ws_client, url: str, seed: int, steps: int) -> list[dict]:
+    with ws_client.websocket_connect(url) as ws:
+        assert recv(ws)["type"] == "ready"
+        ws.send_json({"type": "reset", "seed": seed})
+        out = [recv(ws)]
+        for _ in range(steps):
+            ws.send_json({"type": "step"})
+            out.append(recv(ws))
+    return out
+
+
+def test_delta_frames_rebuild_the_full_frames_and_send_a_trail_a_point_at_a_time(ws_client):
+    full = _stepped(ws_client, "/ws/sims/bench?frames=full", 5, 40)
+    delta = _stepped(ws_client, "/ws/sims/bench?frames=delta", 5, 40)
+    assert all("state" in f for f in full)
+    assert "state" in delta[0] and all("state" not in f for f in delta[1:])
+    state = None
+    for f, d in zip(full, delta):
+        assert d["step"] == f["step"]
+        state = P.apply_frame(state, d)
+        assert state == f["state"]
+    grew = [d for d in delta[1:] if "trail" in d.get("append", {})]
+    assert grew and all(len(d["append"]["trail"]) <= 2 for d in grew)
+    assert all("trail" not in d.get("changes", {}) for d in delta[1:])
+    assert sum(map(len, map(json.dumps, delta))) < sum(map(len, map(json.dumps, full))) / 2
+
+
+def test_a_delta_socket_gets_a_full_frame_after_reset_and_after_a_state_command(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter?frames=delta") as ws:
+        recv(ws)
+        ws.send_json({"type": "reset", "seed": 1})
+        assert recv(ws)["state"]["t"] == 0
+        ws.send_json({"type": "step"})
+        step = recv(ws)
+        assert "state" not in step and step["changes"]["t"] == 1 and "drift" not in step["changes"]
+        ws.send_json({"type": "command", "name": "bump"})
+        assert recv(ws)["type"] == "result"
+        assert "state" in recv(ws)
+        ws.send_json({"type": "reset", "seed": 1})
+        assert recv(ws)["state"] == {"x": 0.0, "t": 0, "drift": 0.0}
+
+
+def test_delta_encoding_of_lists():
+    prev = {"trail": [[0, 0]], "xs": [1, 2, 3], "n": 1, "gone": True}
+    assert P.frame_delta(None, prev) is None
+    assert P.frame_delta(prev, {"trail": [[0, 0]]}) is None          # a key left: full
+    d = P.frame_delta(prev, {"trail": [[0, 0], [1, 1]], "xs": [2, 3], "n": 1, "gone": True})
+    assert d == {"changes": {"xs": [2, 3]}, "append": {"trail": [[1, 1]]}}
+    assert P.apply_frame(prev, d) == {"trail": [[0, 0], [1, 1]], "xs": [2, 3], "n": 1,
+                                      "gone": True}
+    with pytest.raises(P.BadMessage):
+        P.apply_frame(None, d)
+
+
+def test_an_unknown_frame_encoding_is_refused_clearly(ws_client):
+    with ws_client.websocket_connect("/ws/sims/counter?frames=zip") as ws:
+        msg = recv(ws)
+        assert msg["type"] == "error" and "frames=delta" in msg["message"]
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_text()
+    assert e.value.code == 1008
+
+
+# ---- progress off the way to the first frame -------------------------------------------------
+
+def test_runs_are_recorded_in_batches_off_the_way_to_the_first_frame(ws_client):
+    import time
+    body = ws_client.post("/api/students", json={"name": "Grace"}).json()
+    headers = {"Authorization": f"Bearer {body['token']}"}
+    with ws_client.websocket_connect(f"/ws/sims/counter?token={body['token']}") as ws:
+        recv(ws)
+        for _ in range(3):
+            ws.send_json({"type": "reset", "seed": 1, "params": {"horizon": 2}})
+            recv(ws)
+            ws.send_json({"type": "run", "fps": 0})
+            frames_until_done(ws)
+    end = time.monotonic() + 10
+    while time.monotonic() < end:
+        runs = ws_client.get("/api/me", headers=headers).json()["progress"]["sim_runs"]
+        if runs:
+            break
+        time.sleep(0.1)
+    assert runs == {"counter": 3}

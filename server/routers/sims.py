@@ -1,4 +1,7 @@
+import asyncio
+import logging
 import time
+from collections import Counter
 
 from fastapi import APIRouter, Request, WebSocket
 from starlette.concurrency import run_in_threadpool
@@ -9,6 +12,9 @@ from ..db import SimRun, utcnow
 from ..sessions import Phase, SimSession
 
 router = APIRouter(tags=["sims"])
+log = logging.getLogger("lecture.sims")
+#: runs are counted in memory and written together this often, off the way to the first frame
+RUN_FLUSH_S = 1.0
 
 
 @router.get("/api/sims", response_model=list[P.SimManifest], response_model_exclude_none=True)
@@ -19,15 +25,58 @@ def list_sims(request: Request) -> list[dict]:
     return [runtime.manifest(sim_id) for sim_id in runtime.sims]
 
 
-def _record_run(db_factory, student_id: str, sim_id: str) -> None:
+def _record_runs(db_factory, counts: Counter) -> None:
+    """Add a batch of (student, sim) → runs to the progress table: one transaction."""
     with db_factory() as db:
-        row = db.get(SimRun, (student_id, sim_id))
-        if row is None:
-            db.add(SimRun(student_id=student_id, sim_id=sim_id, runs=1))
-        else:
-            row.runs += 1
-            row.last_at = utcnow()
+        now = utcnow()
+        for (student_id, sim_id), n in counts.items():
+            row = db.get(SimRun, (student_id, sim_id))
+            if row is None:
+                db.add(SimRun(student_id=student_id, sim_id=sim_id, runs=n, last_at=now))
+            else:
+                row.runs += n
+                row.last_at = now
         db.commit()
+
+
+class RunRecorder:
+    """Counts students' runs and writes them in batches (``RUN_FLUSH_S``): a class pressing
+    Run together costs one commit, and no student's first frame waits for the database."""
+
+    def __init__(self, db_factory, every: float = RUN_FLUSH_S):
+        self.db_factory = db_factory
+        self.every = every
+        self.pending: Counter = Counter()
+        self._task: asyncio.Task | None = None
+
+    def add(self, student_id: str, sim_id: str) -> None:
+        self.pending[(student_id, sim_id)] += 1
+        if self._task is None or self._task.done():
+            self._task = asyncio.ensure_future(self._flush_later())
+
+    async def _flush_later(self) -> None:
+        await asyncio.sleep(self.every)
+        await self.flush()
+
+    async def flush(self) -> None:
+        """Write what is pending now (a failed batch is logged and kept for the next)."""
+        batch, self.pending = self.pending, Counter()
+        if not batch:
+            return
+        try:
+            await run_in_threadpool(_record_runs, self.db_factory, batch)
+        except Exception:
+            log.exception("recording %d students' runs failed; kept for the next batch",
+                          len(batch))
+            self.pending.update(batch)
+
+
+def run_recorder(state) -> RunRecorder:
+    """The app's one ``RunRecorder`` (``app.state.run_recorder``), made on first use."""
+    recorder = getattr(state, "run_recorder", None)
+    if recorder is None:
+        recorder = state.run_recorder = RunRecorder(state.db.session)
+    return recorder
 
 
 class _LiveEntry:
@@ -41,8 +90,10 @@ class _LiveEntry:
 
 
 @router.websocket("/ws/sims/{sim_id}")
-async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None) -> None:
-    """Protocol v1 (SPEC §5): ready, then reset/run/pause/step/set/command."""
+async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None,
+                     frames: str = "full") -> None:
+    """Protocol v1 (SPEC §5): ready, then reset/run/pause/step/set/command. ``frames=delta``
+    asks for frames that carry only what changed (``server.protocol.Frame``)."""
     state = websocket.app.state
     runtime = state.runtime
     cls = runtime.sims.get(sim_id)
@@ -52,6 +103,13 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
             code="bad_message", message=f"unknown simulation {sim_id!r}; known: {sorted(runtime.sims)}")))
         await websocket.close(1008)
         return
+    if frames not in P.FRAME_ENCODINGS:
+        await websocket.accept()
+        await websocket.send_text(P.dump(P.Error(
+            code="bad_message", message=f"unknown frame encoding {frames[:32]!r}; use one of "
+                                        f"{list(P.FRAME_ENCODINGS)} (?frames=delta)")))
+        await websocket.close(1008)
+        return
     student_id = None
     if token:
         student = await run_in_threadpool(_lookup, state.db, token)
@@ -59,10 +117,10 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
 
     async def on_run() -> None:
         if student_id is not None:
-            await run_in_threadpool(_record_run, state.db.session, student_id, sim_id)
+            run_recorder(state).add(student_id, sim_id)
 
     session = SimSession(websocket, cls, runtime.models, on_run=on_run,
-                         server_commands=runtime.server_commands.get(sim_id))
+                         server_commands=runtime.server_commands.get(sim_id), frames=frames)
     #: read by the instructor's live panel: sim, student (or None), since (epoch s), running
     entry = {"sim": sim_id, "student": student_id, "since": time.time(), "running": False}
     session.observers.append(_LiveEntry(entry))

@@ -174,11 +174,25 @@ export function ready(ui, m) {
   return out;
 }
 
+/**
+ * The state a `frame` message stands for (server.protocol.apply_frame): a full frame carries
+ * it whole; a delta frame carries the keys that `changes` and the items `append`ed to lists.
+ */
+export function applyFrame(prev, m) {
+  if (m.state) return m.state;
+  if (!prev) return null;
+  const state = { ...prev, ...(m.changes || {}) };
+  for (const [key, items] of Object.entries(m.append || {})) state[key] = prev[key].concat(items);
+  return state;
+}
+
 export function frame(ui, m) {
+  const state = applyFrame(ui.state, m);
+  if (!state) return [];   // a delta with nothing to apply it to: wait for a full frame
   if (m.step === 0 || m.step < ui.step) ui.frames = [];
-  ui.state = m.state;
+  ui.state = state;
   ui.step = m.step;
-  ui.frames.push(m.state);
+  ui.frames.push(state);
   if (ui.frames.length > MAX_FRAMES) ui.frames.splice(0, ui.frames.length - MAX_FRAMES);
   if (m.step === 0 && ui.phase === "done") ui.phase = "idle";
   return [];
@@ -208,6 +222,11 @@ export function result(ui, m) {
     ui.evalProgress = null;
   }
   if (ui.pending === m.name) ui.pending = null;
+  // a state command that asks to be played (the manifest's then_run): run from its new frame
+  if (ui.manifest.commands?.[m.name]?.then_run && ui.phase !== "running") {
+    ui.phase = "running";
+    return [{ type: "run", fps: ui.fps }];
+  }
   return [];
 }
 

@@ -23,11 +23,23 @@ const MAX_QUEUE = 64;
 // flooding is treated the same way so a runaway client does not hammer the server
 const FINAL_CLOSE_CODES = new Set([1003, 1008, 4003, 4004, 4401, 4403, 4404]);
 
-export function socketURL(simId) {
+/** Frame encodings (server.protocol.FRAME_ENCODINGS); this client applies deltas. */
+export const FRAME_ENCODINGS = ["full", "delta"];
+
+export function socketURL(simId, frames = "delta") {
   const scheme = window.location.protocol === "https:" ? "wss" : "ws";
   const t = token();
-  const query = t ? `?token=${encodeURIComponent(t)}` : "";
-  return `${scheme}://${window.location.host}/ws/sims/${encodeURIComponent(simId)}${query}`;
+  const query = new URLSearchParams();
+  if (t) query.set("token", t);
+  if (frames !== "full") query.set("frames", frames);
+  const q = query.toString() ? `?${query}` : "";
+  return `${scheme}://${window.location.host}/ws/sims/${encodeURIComponent(simId)}${q}`;
+}
+
+/** The page may ask for whole frames with `?frames=full` (to compare the two encodings). */
+function frameEncoding() {
+  const asked = new URLSearchParams(window.location.search).get("frames");
+  return FRAME_ENCODINGS.includes(asked) ? asked : "delta";
 }
 
 export class SimSocket {
@@ -35,8 +47,9 @@ export class SimSocket {
    * @param {string} simId
    * @param {{onState?: (state: string, info: object) => void}} [opts]
    */
-  constructor(simId, { onState = () => {} } = {}) {
+  constructor(simId, { onState = () => {}, frames = frameEncoding() } = {}) {
     this.simId = simId;
+    this.frames = frames;
     this.onState = onState;
     this.handlers = new Map();
     this.queue = [];
@@ -61,7 +74,7 @@ export class SimSocket {
     this._setState(this.attempts ? ConnState.RECONNECTING : ConnState.CONNECTING);
     let ws;
     try {
-      ws = new WebSocket(socketURL(this.simId));
+      ws = new WebSocket(socketURL(this.simId, this.frames));
     } catch (e) {
       this._scheduleReconnect({ code: 0, reason: String(e) });
       return;
