@@ -177,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     w = sub.add_parser("grade-worker", help="grade submissions queued in a shared database")
     w.add_argument("--database-url", metavar="URL", required=True,
                    help="the database the `lecture serve --grading queue` processes use")
-    w.add_argument("--jobs", type=int, default=2, help="submissions graded at once (default 2)")
+    w.add_argument("--jobs", type=int, default=4,
+                   help="submissions graded at once (default 4: each mostly waits on its "
+                        "sandboxed child and the database)")
     w.add_argument("--name", help="this worker's name (default: worker-<host>-<pid>)")
     w.add_argument("--dev-grader", action="store_true",
                    help="DANGEROUS: grade even if sandbox layers are missing")

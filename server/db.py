@@ -97,7 +97,7 @@ class Submission(Base):
 
 
 #: connections each process keeps open to PostgreSQL
-POOL_SIZE = int(os.environ.get("LECTURE_DB_POOL_SIZE", "10"))
+POOL_SIZE = int(os.environ.get("LECTURE_DB_POOL_SIZE", "20"))
 #: connections over POOL_SIZE (closed again when idle); -1: no bound. Bounded below the app's
 #: worker threads, a busy process could have every thread wait for a connection another holds
 POOL_OVERFLOW = int(os.environ.get("LECTURE_DB_POOL_OVERFLOW", "-1"))

@@ -19,7 +19,7 @@ import time
 from datetime import timedelta
 from typing import Any
 
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, select, text, update
 from sqlalchemy.exc import IntegrityError
 
 from ..db import Database, utcnow
@@ -32,6 +32,12 @@ NODE_STALE_SECONDS = 10.0
 PUBLISH_SECONDS = 1.0
 
 
+def no_fsync(s) -> None:
+    """This transaction's commit need not wait for the disk (state that is rebuilt anyway)."""
+    if s.get_bind().dialect.name == "postgresql":
+        s.execute(text("SET LOCAL synchronous_commit = off"))
+
+
 def node_name(settings: Any) -> str:
     return getattr(settings, "node", None) or f"{socket.gethostname()}-{os.getpid()}"
 
@@ -41,6 +47,7 @@ def node_name(settings: Any) -> str:
 def beat_node(db: Database, node: str, kind: str) -> None:
     now = time.time()
     with db.session() as s:
+        no_fsync(s)
         if not s.execute(update(ServerNode).where(ServerNode.node == node)
                          .values(seen_at=now, kind=kind)).rowcount:
             s.add(ServerNode(node=node, kind=kind, seen_at=now, started_at=now))
@@ -102,6 +109,7 @@ class DatabaseRateLimiter:
         key = key[:200]
         now = time.time()
         with self.db.session() as s:
+            no_fsync(s)            # a bucket lost in a crash only refills: no disk wait
             bucket = s.scalar(select(RateBucket).where(RateBucket.name == self.name,
                                                        RateBucket.key == key).with_for_update())
             if bucket is None:
@@ -152,6 +160,7 @@ class LivePublisher:
         now = self.snapshot()
         if now != self._last:
             with self.db.session() as s:
+                no_fsync(s)
                 s.execute(delete(LiveSessionRow).where(LiveSessionRow.node == self.node))
                 s.add_all(LiveSessionRow(node=self.node, sid=sid, sim=e["sim"],
                                          student_id=e["student"], since=e["since"],

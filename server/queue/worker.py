@@ -38,7 +38,7 @@ def failed_result(labs: Registry, job: GradeJob, message: str = jobs.GAVE_UP) ->
 
 
 class Worker:
-    def __init__(self, db: Database, runner, *, name: str | None = None, threads: int = 2,
+    def __init__(self, db: Database, runner, *, name: str | None = None, threads: int = 4,
                  labs: Registry | None = None):
         self.db = db
         self.runner = runner
@@ -153,7 +153,7 @@ class Worker:
             s.commit()
 
 
-def run(database_url: str, *, threads: int = 2, name: str | None = None,
+def run(database_url: str, *, threads: int = 4, name: str | None = None,
         dev_grader: bool = False) -> int:
     """The ``grade-worker`` command: start the zygote, take jobs until SIGTERM or Ctrl-C."""
     import signal

@@ -11,11 +11,12 @@ part. Printed:
    (each POSTs again when its answer arrives) for ``--seconds``: throughput and p50 / p99 from
    POST to response, for ``--grading local`` (one app process grading in its own zygote) and
    ``--grading queue`` with 1 and with 2 ``lecture grade-worker`` processes (2 grading threads
-   each) behind one app process. Same database, same code, same run: the local row is the
+   each) (4 grading threads each, as the local
+   service has) behind one app process. Same database, same code, same run: the local row is the
    baseline. The per-student limits are lifted (each client submits far more often than a
    student may); the per-student queue slot still applies.
 2. The class of SPEC §10 (bench_class.py's students: join, every chapter, every quiz, every
-   lab) through HAProxy (docs/deploy.md's configuration, TLS) with two app processes,
+   lab): first as bench_class.py runs it (one process, SQLite: the baseline), then through HAProxy (docs/deploy.md's configuration, TLS) with two app processes,
    ``--grading queue`` and one grade worker.
 
 The machine is shared (2 cores, other work running): compare rows of the same run only.
@@ -142,7 +143,7 @@ def grading_part(args) -> None:
                 for w in range(workers):
                     procs.append(subprocess.Popen(
                         [sys.executable, "-m", "server.cli", "grade-worker", "--database-url", url,
-                         "--jobs", "2", "--name", f"bench-{w}"], cwd=ROOT,
+                         "--jobs", "4", "--name", f"bench-{w}"], cwd=ROOT,
                         stdout=open(Path(tmp) / f"w{w}.log", "wb"), stderr=subprocess.STDOUT))
                 if workers:
                     _wait_workers(url, workers)
@@ -182,6 +183,15 @@ def _wait_workers(url: str, n: int, timeout: float = 60) -> None:
     raise SystemExit("the grade workers did not come up")
 
 
+def class_baseline(args) -> None:
+    """bench_class.py as it is: one process, SQLite, local grading — the same run's baseline."""
+    print(f"\n2a. Baseline, same run: bench_class.py, one process on SQLite, local grading")
+    cmd = [sys.executable, str(ROOT / "tests/bench/bench_class.py"), "--students",
+           str(args.students), "--window", str(args.window)]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True).stdout
+    print("\n".join("   " + line for line in out.splitlines()))
+
+
 def class_part(args) -> None:
     spec = importlib.util.spec_from_file_location("bench_class", ROOT / "tests/bench/bench_class.py")
     bench_class = importlib.util.module_from_spec(spec)
@@ -195,14 +205,14 @@ def class_part(args) -> None:
             c.start_app("app1")
             c.wait_app("app1")
             c.start_app("app2")
-            c.start_worker(jobs=2)
+            c.start_worker(jobs=4)
             c.wait_app("app2")
             c.wait_worker()
             c.start_balancer()
             c.wait_balanced()
             # httpx trusts the balancer's throwaway certificate (issued for 127.0.0.1)
             os.environ["SSL_CERT_FILE"] = str(Path(tmp) / "crt.pem")
-            print(f"\n2. The class through HAProxy (TLS), two app processes, --grading queue, "
+            print(f"\n2b. The class through HAProxy (TLS), two app processes, --grading queue, "
                   f"one grade worker (cpu count {os.cpu_count()}; the machine is shared)")
             ns = argparse.Namespace(students=args.students, window=args.window, grace=120.0,
                                     class_mode=args.class_mode, labs=",".join(bench_class.LABS))
@@ -225,6 +235,8 @@ def main() -> int:
     p.add_argument("--class-mode", action="store_true")
     p.add_argument("--skip-grading", action="store_true")
     p.add_argument("--skip-class", action="store_true")
+    p.add_argument("--skip-baseline", action="store_true",
+                   help="no one-process SQLite run of the class before the balanced one")
     args = p.parse_args()
     if not os.environ.get("LECTURE_TEST_PG_URL"):
         print("set LECTURE_TEST_PG_URL (eval \"$(.ci/pg-cluster start DIR)\" starts a server)")
@@ -237,6 +249,8 @@ def main() -> int:
     if not args.skip_grading:
         grading_part(args)
     if not args.skip_class:
+        if not args.skip_baseline:
+            class_baseline(args)
         class_part(args)
     return 0
 
