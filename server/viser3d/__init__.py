@@ -16,8 +16,8 @@ from typing import Any
 
 from .hub import Room, ViserHub, ViserUnavailable
 from .observer import SceneObserver, view3d
-from .scenes import VIEWS
 from .proxy import PageSecurity, router
+from .scenes import VIEWS
 
 log = logging.getLogger("lecture.viser")
 

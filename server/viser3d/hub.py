@@ -20,8 +20,9 @@ import os
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 from .scenes import VIEWS, SceneView, Snapshot
 
@@ -44,7 +45,7 @@ class ViserUnavailable(RuntimeError):
 def _no_share_url(*_args: Any, **_kwargs: Any) -> None:
     """Stands in for ``ViserServer.request_share_url``: a connected page may ask the server to
     open a public tunnel (share.viser.studio); here that request does nothing."""
-    return None
+    return
 
 
 @dataclass(eq=False)

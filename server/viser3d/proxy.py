@@ -49,7 +49,7 @@ PAGE_HEADERS = {
 #: string evaluation, and scripts and workers from data: URLs (without these its 3-D labels
 #: silently vanish);
 #: everything else stays as strict as the app's own pages.
-PAGE_CSP = "; ".join([
+PAGE_CSP = "; ".join([  # noqa: FLY002 — one directive a line
     "default-src 'self'",
     "script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval' blob: data:",
     "style-src 'self' 'unsafe-inline'",

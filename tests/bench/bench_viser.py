@@ -30,10 +30,10 @@ from pathlib import Path
 import websockets
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_sessions import PY, ROOT, free_port, report, start  # noqa: E402
+from bench_sessions import PY, ROOT, free_port, report, start
 
 sys.path.insert(0, str(ROOT))
-from tests.viser.wire import camera_message  # noqa: E402
+from tests.viser.wire import camera_message
 
 
 async def watch(base: str, ws_sim, url: str, stop: asyncio.Event, stats: dict) -> None:
@@ -46,7 +46,7 @@ async def watch(base: str, ws_sim, url: str, stop: asyncio.Event, stats: dict) -
         while not stop.is_set():
             try:
                 data = await asyncio.wait_for(ws.recv(), 0.5)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(data, bytes):          # a browser decodes on its own machine
                 stats["viewer_frames"] += 1
@@ -153,9 +153,9 @@ def main() -> None:
         port = free_port()
         models = os.environ.get("LECTURE_TEST_MODELS", str(ROOT / ".cache" / "test-models"))
         for sim_id in {args.sim, args.watch_sim}:
-            subprocess.run([PY, "-c", f"import sims; from sims.cache import ModelCache; "
-                            f"ModelCache({models!r}).load_or_train(sims.load({sim_id!r}))"],
-                           cwd=ROOT, check=True)
+            warm = (f"import sims; from sims.cache import ModelCache; "
+                    f"ModelCache({models!r}).load_or_train(sims.load({sim_id!r}))")
+            subprocess.run([PY, "-c", warm], cwd=ROOT, check=True)
         app_code = ("import uvicorn; from pathlib import Path; from server.app import create_app; "
                     "from server.settings import Settings; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "

@@ -14,7 +14,6 @@ import pytest
 from tests.conftest import MODELS_DIR
 
 
-
 def subprotocol() -> str:
     import viser
     return f"viser-v{viser.__version__}"
@@ -69,8 +68,8 @@ def make_app(tmp_path, **overrides):
     from server.app import create_app
     from server.settings import Settings
 
-    opts = dict(data_dir=tmp_path, models_dir=MODELS_DIR, train_on_startup=False,
-                start_grader=False, instructor_token="instructor-secret-for-viser-tests")
+    opts = {"data_dir": tmp_path, "models_dir": MODELS_DIR, "train_on_startup": False,
+            "start_grader": False, "instructor_token": "instructor-secret-for-viser-tests"}
     opts.update(overrides)
     return create_app(Settings(**opts))
 
@@ -90,7 +89,7 @@ class SimClient:
         self.frames: list[dict] = []
 
     @classmethod
-    async def open(cls, live: LiveApp, sim_id: str, token: str | None = None) -> "SimClient":
+    async def open(cls, live: LiveApp, sim_id: str, token: str | None = None) -> SimClient:
         import websockets
         query = f"?token={token}" if token else ""
         ws = await websockets.connect(f"{live.ws}/ws/sims/{sim_id}{query}", max_size=None)

@@ -50,7 +50,7 @@ def test_a_students_bench_run_in_3d_through_the_proxy(live):
         key = url.split("/")[2]
         assert url == f"/viser/{key}/" and len(key) >= 22   # ≥ 128 bits in URL-safe base64
 
-        page = httpx.get(f"{live.base}{url}")
+        page = httpx.get(f"{live.base}{url}")  # noqa: ASYNC210 — a test's one-off request
         assert page.status_code == 200 and "<title>Viser</title>" in page.text
         assert page.headers["referrer-policy"] == "no-referrer"      # the key stays in the page
         assert "'wasm-unsafe-eval'" in page.headers["content-security-policy"]
@@ -90,7 +90,7 @@ def test_a_students_bench_run_in_3d_through_the_proxy(live):
         await a.close()
         with pytest.raises(websockets.ConnectionClosed):
             await read_until(ws, log, lambda l: False, timeout=10)
-        assert httpx.get(f"{live.base}{url}").status_code == 404
+        assert httpx.get(f"{live.base}{url}").status_code == 404  # noqa: ASYNC210
         await wb.close()
         await b.close()
     run(scenario())
@@ -101,7 +101,7 @@ def test_a_wrong_key_or_another_origin_is_refused(live):
         a = await SimClient.open(live, "bench", live.student("Alan"))
         url = (await a.view3d())["data"]["url"]
         wrong = "/viser/" + "A" * 32 + "/"
-        r = httpx.get(f"{live.base}{wrong}")
+        r = httpx.get(f"{live.base}{wrong}")  # noqa: ASYNC210
         assert r.status_code == 404 and "View in 3-D" in r.json()["detail"]
         for target, origin in ((wrong, "same"), (url, "http://evil.example"), (url, None),
                                (url, f"http://127.0.0.1:{live.port + 1}")):
@@ -171,7 +171,7 @@ def test_the_wind_scene_shows_the_wind_and_the_students_estimate(live):
                 bool(abs((ends[1] - ends[0]) + 1.5 * 1.2).max() < 1e-3)
 
         assert await read_until(ws, log, field_matches)
-        robot = lambda l: (l.position("/robot") or (None,))[0]  # noqa: E731
+        robot = lambda l: (l.position("/robot") or (None,))[0]
         assert await read_until(ws, log, lambda l: robot(l) is not None
                                 and abs(robot(l) - state["t"] * 0.05) < 1e-3)
 
@@ -202,7 +202,7 @@ def test_view3d_only_on_the_bench_and_wind_and_without_arguments(live):
 
 
 def test_no_viser_starts_cleanly_and_view3d_says_why(tmp_path):
-    pumps = lambda: sum(t.name == "viser-pump" for t in threading.enumerate())  # noqa: E731
+    pumps = lambda: sum(t.name == "viser-pump" for t in threading.enumerate())
     before = pumps()
     live, stop = serve(make_app(tmp_path, viser=False))
     try:

@@ -128,7 +128,7 @@ def test_the_wind_scene_renders_robot_teacher_and_both_winds(live, chromium, loo
         state = (await w.steps(120))["state"]
         url = (await w.view3d())["data"]["url"]
         return w, state, url
-    w, state, url = loop(prepare())
+    w, _, url = loop(prepare())
     try:
         img = shoot(chromium, live, url, "wind",
                     lambda im: labels_share(im, (222, 219, 210)) > 0.003)

@@ -88,7 +88,7 @@ async def read_until(ws, log: SceneLog, predicate, timeout: float = 10.0) -> boo
             return False
         try:
             data = await asyncio.wait_for(ws.recv(), left)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return False
         if isinstance(data, bytes):
             log.feed(decode_frame(data))
