@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import logging
 import os
+import select
 import signal
 import threading
 import time
@@ -34,6 +35,13 @@ CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "utsns", "fsroot", "
 # Landlock + seccomp still contain everything (Landlock alone already denies every file).
 REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock", "seccomp",
                    "zygote_single_thread")
+
+
+def _running(pidfd: int) -> bool:
+    """Whether the process behind ``pidfd`` has not exited (a pidfd polls readable on exit)."""
+    poller = select.poll()
+    poller.register(pidfd, select.POLLIN)
+    return not poller.poll(0)
 
 
 class StudentCodeError(Exception):
@@ -466,9 +474,10 @@ class Grader:
             except IndexError:
                 ready = None
                 break
-            if owner is zygote and not ready[0].exit.event.is_set():
+            if owner is zygote and not ready[0].exit.event.is_set() and _running(ready[0].pidfd):
                 break
-            kill_and_close(ready[0])  # from a zygote that is gone, or died waiting
+            kill_and_close(ready[0])  # from a zygote that is gone, or died waiting (killed
+            # from outside: its exit notice may not have come yet, its pidfd already says so)
         self._warm_wakeup.set()
         return ready
 

@@ -14,7 +14,7 @@ from contextlib import AbstractContextManager
 from datetime import datetime, timezone
 from typing import Any, Protocol
 
-from server.grader import Limits, StudentCodeError
+from server.grader import Limits, SandboxUnavailable, StudentCodeError
 from server.grader.protocol import safe_text
 from server.labs.harness import Context, Verdict, Wrong
 from server.labs.models import LabResult, TestResult
@@ -82,6 +82,7 @@ class _TrackedChild:
         self._child = child
         self.last_function: str | None = None
         self.fatal: StudentCodeError | None = None
+        self.unavailable: SandboxUnavailable | None = None
         self.calls = 0
 
     def __call__(self, name: str, *args: Any) -> Any:
@@ -91,6 +92,9 @@ class _TrackedChild:
         self.calls += 1
         try:
             return self._child.call(name, *args)
+        except SandboxUnavailable as e:  # the grader failed, not the code: no grade from this run
+            self.unavailable = e
+            raise
         except StudentCodeError as e:
             if e.kind in FATAL_KINDS:
                 self.fatal = e
@@ -156,6 +160,8 @@ def grade(lab: Lab, code: str, runner: Runner, *, submission_id: str | None = No
             call = _TrackedChild(child)
             for test in lab.tests:
                 tests.append(_run_one(test, call, ctx, limits))
+                if call.unavailable is not None:   # whatever a test made of it: the caller's 503
+                    raise call.unavailable
                 if call.fatal is not None and call.fatal.kind == "syntax":
                     load_error = call.fatal
     except StudentCodeError as e:          # the code failed before any test could run
@@ -184,6 +190,8 @@ def _run_one(test, call: _TrackedChild, ctx: Context, limits: Limits) -> TestRes
         return done(w.score, w.message)
     except StudentCodeError as e:
         return done(0, explain(e, call.last_function, limits))
+    except SandboxUnavailable:
+        raise
     except OverflowError:  # a number too large for a float reached the test's arithmetic
         fn = f"`{call.last_function}`" if call.last_function else "Your code"
         return done(0, f"{fn} returned a number too large to compute with (beyond the range of "

@@ -21,6 +21,7 @@ from starving the others:
 """
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -29,6 +30,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from server.grader import SandboxUnavailable
 from server.labs.driver import Runner, grade
 from server.labs.models import LabResult
 from server.labs.registry import Lab
@@ -49,6 +51,25 @@ JOB_AVERAGE_WEIGHT = 0.2
 #: wall-clock seconds of grading per sliding minute
 STUDENT_SECONDS_PER_MINUTE = 20.0
 ADDRESS_SECONDS_PER_MINUTE = 300 * STUDENT_SECONDS_PER_MINUTE
+
+
+log = logging.getLogger(__name__)
+
+
+def _sandbox_back(runner: object, wait: float = 3.0) -> bool:
+    """Whether the runner's sandbox is (again) available: a dead zygote is replaced by the
+    grader at most once a second, so this waits up to ``wait`` seconds for that."""
+    restart = getattr(runner, "_restart_if_zygote_died", None)
+    deadline = time.monotonic() + wait
+    while True:
+        if callable(restart):
+            restart()
+        status = getattr(runner, "status", None)
+        if callable(status) and status().get("available"):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
 
 
 class Refused(Exception):
@@ -241,7 +262,16 @@ class LabService:
 
     def grade(self, lab: Lab, code: str, runner: Runner, student_id: str,
               submission_id: str) -> LabResult:
-        return grade(lab, code, runner, submission_id=submission_id, student_id=student_id)
+        """Grade; when the sandbox itself failed under it (the zygote killed or restarted
+        mid-run: not the student's doing), retry once on the restarted grader. A second
+        failure propagates (SandboxUnavailable: the router's 503, nothing stored)."""
+        try:
+            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id)
+        except SandboxUnavailable:
+            if not _sandbox_back(runner):
+                raise
+            log.warning("grader failed during submission %s; retrying it once", submission_id)
+            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id)
 
     def shutdown(self) -> None:
         with self._lock:
