@@ -1,5 +1,5 @@
 """Chapter 8, the imitation bench: a winding lane forks around a rock; the car skids a little
-every step; six learned policies drive it.
+every step; seven learned policies drive it.
 
 Two demonstrators drove the lane without noise, one always taking the left fork, one the right.
 From those demonstrations (and, for the DAgger variants, from states their own driving reached,
@@ -13,8 +13,12 @@ which method is driving. What emerges (``evaluate`` measures it):
   in the lane, but each queried demonstrator answers with its own fork, so before the rock its
   labels are "hard left" and "hard right" at the same states: their mean is straight ahead,
   into the rock.
-* Diffusion (a DDPM over chunks of future positions, followed by the car's position servo) picks
-  one fork per sample and commits to it; positions, unlike steering, need no recovery data.
+* BC over chunks (the same MSE, but over chunks of future positions followed by the car's
+  position servo, re-planned every few steps) stays in the lane without recovery data — the
+  servo tracks the plan back after each skid — yet its chunk is the mean of the two forks:
+  straight into the rock. Chunks plus tracking cure the drift, not the averaging.
+* Diffusion (a DDPM over the same chunks, the same servo) draws a fresh sample per chunk and
+  lands on one fork or the other: generative modelling cures the averaging.
 * Extras: a 2-component mixture density net and an ACT-style CVAE over the same chunks, and a
   diffusion policy trained on DAgger-relabelled chunks.
 """
@@ -32,8 +36,9 @@ from . import bench_world as bw
 from .learn import ddpm
 from .base import Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 
-METHODS = ("bc", "dagger", "diffusion", "gmm", "cvae", "diffusion_dagger")
-METHOD_LABELS = {"bc": "BC", "dagger": "DAgger", "diffusion": "Diffusion",
+METHODS = ("bc", "dagger", "bc_chunks", "diffusion", "gmm", "cvae", "diffusion_dagger")
+METHOD_LABELS = {"bc": "BC", "dagger": "DAgger", "bc_chunks": "BC (chunks)",
+                 "diffusion": "Diffusion",
                  "gmm": "Gaussian mixture", "cvae": "CVAE (ACT)",
                  "diffusion_dagger": "Diffusion + DAgger"}
 #: the trail in a frame keeps every TRAIL_EVERY-th position
@@ -45,7 +50,7 @@ _FORKS = {1.0: "left", -1.0: "right"}
 class BenchConfig:
     """What the bench's models depend on."""
     train: bp.TrainConfig = field(default_factory=bp.TrainConfig)
-    """how the six policies are trained"""
+    """how the seven policies are trained"""
     world: bw.World = bw.W0
     """the lane, the rock and the car"""
 
@@ -119,12 +124,11 @@ class _LiveSteering:
 
 class _LiveChunk:
     """A ``ChunkPolicy`` for one car: the sampler in numpy once per re-plan, the servo along the
-    plan in floats. Draws its latent from the policy stream exactly as ChunkPolicy does."""
+    plan in floats. Draws a fresh latent per re-plan from the policy stream, as ChunkPolicy does."""
 
     def __init__(self, policy: bp.ChunkPolicy):
         self.sampler, self.latent_dim = policy.sampler, policy.latent_dim
         self.n_exec = policy.n_exec
-        self.latent = None
         self.age = self.n_exec
         self._set_plan(np.zeros(bw.CHUNK_H), 0.0)
 
@@ -146,11 +150,10 @@ class _LiveChunk:
         return _at(xq, 0) + self.E[lo] * (1 - frac) + self.E[lo + 1] * frac
 
     def act(self, x: float, y: float, th: float, rng) -> float:
-        if self.latent is None:
-            self.latent = rng.standard_normal((1, self.latent_dim))
         if self.age >= self.n_exec:
             obs = np.array([_observe1(x, y, th)])
-            self._set_plan(self.sampler(obs, self.latent)[0], x)
+            latent = rng.standard_normal((1, self.latent_dim))
+            self._set_plan(self.sampler(obs, latent)[0], x)
             self.age = 0
         self.age += 1
         return _servo1(x, y, th, self._path)
@@ -229,7 +232,7 @@ class BenchSim(Sim):
     title = "The imitation bench"
     chapter = 8
     params = {
-        "noise": Param("float", 0.05, min=0.0, max=0.2, label="Per-step noise",
+        "noise": Param("float", 0.08, min=0.0, max=0.15, label="Per-step noise",
                        help="each step the car skids sideways by noise × 0.6 × N(0, 1) lane units"),
         "method": Param("choice", "bc", choices=METHODS, label="Method"),
     }
@@ -363,8 +366,8 @@ class BenchSim(Sim):
                 "fork": _FORKS.get(self.fork)}
 
     # ---- evaluation -----------------------------------------------------------------------
-    def evaluate(self, *, progress: ProgressFn = no_progress, noise: float = 0.05,
-                 episodes: int = 100, seed: int = 0, **_: Any) -> dict:
+    def evaluate(self, *, progress: ProgressFn = no_progress, noise: float = 0.08,
+                 episodes: int = 200, seed: int = 0, **_: Any) -> dict:
         out = {}
         for i, m in enumerate(METHODS):
             ep = bp.drive(self._policy(m), episodes, noise, seed)

@@ -177,9 +177,11 @@ def rollout_fn(episodes: int, noise_range=(0.0, 0.15)):
 class ChunkPolicy:
     """Sample a chunk of positions, follow it with the servo for ``n_exec`` steps, re-plan.
 
-    Commitment: each car draws its sampler's noise once per episode (the diffusion's x_T, the
-    CVAE's z, the mixture's uniform for picking a component) and every re-plan reuses it, so
-    successive chunks come from the same intention instead of re-deciding the fork each time.
+    Every re-plan draws a fresh sample: new noise for the diffusion's x_T, a new z for the
+    CVAE, a new uniform for the mixture's component (as Diffusion Policy and ACT do at run
+    time). Nothing is fixed once per episode; what keeps successive chunks on one fork is the
+    model itself, which has only seen a car left of the rock drive left. A deterministic
+    ``sampler`` (``latent_dim`` 0, the MSE chunk regressor) is the same loop without a sample.
     """
 
     def __init__(self, sampler, latent_dim: int, n_exec: int = 8):
@@ -191,14 +193,12 @@ class ChunkPolicy:
         self.plan = np.zeros((n, bw.CHUNK_H))
         self.plan_x0 = np.zeros(n)
         self.age = np.full(n, self.n_exec)
-        self.latent = None
 
     def act(self, x, y, th, rng):
-        if self.latent is None:
-            self.latent = rng.standard_normal((len(x), self.latent_dim))
         due = self.age >= self.n_exec
         if due.any():
-            self.plan[due] = self.sampler(bw.observe(x[due], y[due], th[due]), self.latent[due])
+            latent = rng.standard_normal((int(due.sum()), self.latent_dim))
+            self.plan[due] = self.sampler(bw.observe(x[due], y[due], th[due]), latent)
             self.plan_x0[due] = x[due]
             self.age[due] = 0
         self.age += 1
@@ -206,7 +206,7 @@ class ChunkPolicy:
 
 
 def diffusion_policy(weights, steps: int, n_exec: int) -> ChunkPolicy:
-    """DDIM from the car's own x_T ~ N(0, I): deterministic given the latent."""
+    """DDIM from a fresh x_T ~ N(0, I) per chunk (deterministic given that x_T)."""
     net, schedule = ddpm.NumpyEpsNet(weights), ddpm.Schedule(int(weights["T"]))
     sampler = lambda obs, xT: ddpm.sample(net, schedule, obs, len(obs), steps, "ddim",  # noqa: E731
                                           x_T=xT)
@@ -218,6 +218,13 @@ def gmm_policy(weights, n_exec: int) -> ChunkPolicy:
     return ChunkPolicy(mdn.sample_from, mdn.d + 1, n_exec)
 
 
+def mse_chunk_policy(layers, n_exec: int) -> ChunkPolicy:
+    """BC over chunks: the MSE regressor's one chunk per observation (its mean), then the
+    same servo and re-planning as the generative policies."""
+    net = NumpyMLP(layers)
+    return ChunkPolicy(lambda obs, _latent: net(obs), 0, n_exec)
+
+
 def cvae_policy(weights, n_exec: int) -> ChunkPolicy:
     cvae = NumpyCVAE(weights)
     return ChunkPolicy(cvae.decode, cvae.z_dim, n_exec)
@@ -227,9 +234,11 @@ def cvae_policy(weights, n_exec: int) -> ChunkPolicy:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """How the bench's six policies are trained (all from the same two demonstrators)."""
+    """How the bench's seven policies are trained (all from the same two demonstrators)."""
     bc: FitConfig = FitConfig(epochs=400, batch_size=1024, lr=3e-3, weight_decay=1e-3)
     """BC and DAgger's round 0: full-batch Adam on the clean demonstrations"""
+    bc_chunks: FitConfig = FitConfig(epochs=400, batch_size=512, lr=3e-3, weight_decay=1e-4)
+    """BC over chunks: MSE regression of the demonstrators' position chunks"""
     dagger_warm: FitConfig = FitConfig(epochs=10, batch_size=2048, lr=2e-3, weight_decay=1e-3)
     """each DAgger round: warm-started, a few passes over the aggregate"""
     dagger_rounds: int = 8
@@ -281,6 +290,10 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     models["dagger"] = {"kind": "steer", "layers": to_weights(policy.model)}
 
     Oj, Cj = jitter(O, rng, cfg.jitter_copies, cfg), np.tile(C, (cfg.jitter_copies, 1))
+    progress("bc_chunks", 0, 1)
+    net = mlp(bw.OBS_DIM, bw.CHUNK_H, 64, 2, seed=0)
+    fit(net, Oj, Cj, cfg.bc_chunks)
+    models["bc_chunks"] = {"kind": "chunk_mse", "layers": to_weights(net)}
     progress("gmm", 0, 1)
     models["gmm"] = {"kind": "gmm", "weights": train_mdn(Oj, Cj, cfg.mdn)}
     progress("cvae", 0, 1)
@@ -290,8 +303,16 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     models["diffusion"] = {"kind": "diffusion", "weights": eps}
 
     # Diffusion + DAgger: the diffusion policy drives, a queried demonstrator labels the states
-    # with the chunk of positions it would drive from there; retrain on the aggregate.
+    # with the chunk of positions it would drive from there; retrain on the aggregate. Asked
+    # once the branches have begun to split, it takes the branch the car already leans
+    # toward (before that, either demonstrator at random, as for DAgger).
     data = (Oj, Cj)
+    split_x = bw.W0.rock_x - bw.W0.fork_in[0]
+
+    def chunk_query(st):
+        lean = np.where(st[:, 1] >= bw.centre(st[:, 0]), 1.0, -1.0)
+        return np.where(st[:, 0] >= split_x, lean, query(len(st)))
+
     rounds = cfg.chunk_dagger_rounds
 
     def collect_round(learner, b, i):
@@ -301,7 +322,7 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
         pol = MixedChunkPolicy(diffusion_policy(learner, cfg.ddim_steps, cfg.n_exec), b)
         noise = rng.uniform(0.0, 0.15, cfg.dagger_episodes)
         st = drive(pol, cfg.dagger_episodes, noise, int(rng.integers(2**31)), record=True).states
-        return (jitter(bw.observe(*st.T), rng, 1, cfg), bw.expert_chunk(query(len(st)), *st.T))
+        return (jitter(bw.observe(*st.T), rng, 1, cfg), bw.expert_chunk(chunk_query(st), *st.T))
 
     def refit(new, learner, i):
         nonlocal data
@@ -340,6 +361,8 @@ def make_policy(entry: dict, ddim_steps: int = 8, n_exec: int = 8):
         return SteeringPolicy(entry["layers"])
     if kind == "gmm":
         return gmm_policy(entry["weights"], n_exec)
+    if kind == "chunk_mse":
+        return mse_chunk_policy(entry["layers"], n_exec)
     if kind == "cvae":
         return cvae_policy(entry["weights"], n_exec)
     if kind == "diffusion":

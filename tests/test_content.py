@@ -398,7 +398,7 @@ def test_no_twelve_word_run_is_shared_with_the_seed():
 FRAMEWORK_CONTROLS = {"run": "Run", "step": "Step", "reset": "Reset"}
 #: hooks the prose may already use for controls a sim is about to gain (SPEC v2 §6 adds
 #: `bc_chunks` to the bench); drop an entry once the manifest publishes it
-PENDING_CONTROLS = {("bench", "method=bc_chunks")}
+PENDING_CONTROLS: set[tuple[str, str]] = set()
 
 
 class _Controls(HTMLParser):
