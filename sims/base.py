@@ -55,7 +55,8 @@ class Command:
     ``args`` is a pydantic model of its arguments (defaults filled, unknown names refused);
     with ``with_params`` any sim param may be given as well (validated as params are, the
     episode's values standing in for the ones not given). ``returns_state``: the command
-    changes the live episode, so the runner pauses it first and sends a fresh ``frame`` after.
+    changes the live episode, so the runner pauses it first and sends a fresh ``frame`` after;
+    ``then_run``: the page runs the episode once that frame is in (e.g. a fresh batch plays).
     """
 
     label: str
@@ -63,13 +64,15 @@ class Command:
     args: type[BaseModel] = NoArgs
     with_params: bool = False
     returns_state: bool = False
+    then_run: bool = False
 
     def spec(self, params: dict[str, Param]) -> dict:
         schema = self.args.model_json_schema()
         if self.with_params:
             schema.setdefault("properties", {}).update(params_json_schema(params)["properties"])
         return {"label": self.label, "help": self.help, "args": schema,
-                "with_params": self.with_params, "returns_state": self.returns_state}
+                "with_params": self.with_params, "returns_state": self.returns_state,
+                "then_run": self.then_run}
 
 
 @dataclass(frozen=True)

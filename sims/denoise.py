@@ -13,13 +13,16 @@ trained on the same demos:
   demos' average — the blue line, between the peaks, where no demonstrator ever steered.
 
 Live: every episode drops ``count`` candidates at x_T ~ N(0, 1) and streams one frame per
-reverse step until they have landed; after a short pause the next batch drops (``sample``
-drops one at once). Nothing here knows where the peaks are except the demo generator and
-the metrics.
+reverse step until they have landed; the landed batch rests for ``HOLD_FRAMES`` frames
+(1.5 s at the widget's 30 frames a second), then the next batch drops. ``sample`` drops one
+at once and the page plays it (``then_run``). Nothing here knows where the peaks are except
+the demo generator and the metrics.
 
 Metrics (``evaluate``): *near mode* = within 0.2 of a demonstrated peak (|a ∓ 0.6| < 0.2);
 *valley* = |a| < 0.2, the dead zone around the mean between the peaks; left / right = the
-share of samples below / above 0.
+share of samples that landed left / right of the valley (a ≤ −0.2 / a ≥ 0.2), so an action
+in the valley — the mean regressor's — counts as neither. Every run is seeded by the seed,
+the sampler and the step count alone: the same settings give the same numbers in any row.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ from .base import Command, Evaluate, Param, ProgressFn, Sim, StateModel, no_prog
 from .learn import ddpm
 from .learn.nets import FitConfig, NumpyMLP, fit, mlp, to_weights
 
-HOLD_FRAMES = 20                 # frames a landed batch rests before the next one drops
+HOLD_FRAMES = 45                 # frames a landed batch rests before the next one drops
 DEFAULT_STEPS = {"ddpm": 100, "ddim": 10}
 NEAR = 0.2                       # "near a mode": within this of a demonstrated peak
 VALLEY = 0.2                     # "in the valley": |a| below this (around the mean, 0)
@@ -90,7 +93,7 @@ def landing_counts(a: np.ndarray, cfg: DenoiseConfig = CFG) -> dict:
     lo, hi = modes(cfg)
     near = np.minimum(np.abs(a - lo), np.abs(a - hi)) < NEAR
     return {"near_mode": int(near.sum()), "valley": int((np.abs(a) < VALLEY).sum()),
-            "left": int((a < 0).sum()), "right": int((a > 0).sum())}
+            "left": int((a <= -VALLEY).sum()), "right": int((a >= VALLEY).sum())}
 
 
 def landing_stats(a: np.ndarray, cfg: DenoiseConfig = CFG) -> dict:
@@ -179,8 +182,9 @@ class DenoiseSim(Sim):
                        help="DDPM was trained with 100; DDIM does well with about 10"),
         "count": Param("int", 24, min=1, max=64, label="Candidates per sample"),
     }
-    commands = {"sample": Command("Sample", help="drop a fresh batch of noisy candidates",
-                                  with_params=True, returns_state=True)}
+    commands = {"sample": Command("Sample", help="drop a fresh batch of noisy candidates and "
+                                                 "watch it denoise",
+                                  with_params=True, returns_state=True, then_run=True)}
     evaluation = Evaluate({"samples": Param("int", 1000, min=10, max=20000, label="samples")},
                           what="{samples} samples", verb="Draw")
     labels = {"ddpm": "DDPM", "ddim": "DDIM", "mean": "Mean regression"}
@@ -285,8 +289,9 @@ class DenoiseSim(Sim):
         runs = [(sampler, steps)] + [(s, DEFAULT_STEPS[s]) for s in ddpm.SAMPLERS]
         results = []
         for i, (sm, st) in enumerate(runs):
-            a = self.sample_actions(samples, sm, st, np.random.default_rng([seed, i]))
-            results.append(landing_stats(a, self.cfg))
+            # seeded by the settings, not the row: "Your DDIM" at 10 steps is the DDIM row
+            rng = np.random.default_rng([seed, ddpm.SAMPLERS.index(sm), st])
+            results.append(landing_stats(self.sample_actions(samples, sm, st, rng), self.cfg))
             progress("evaluate", i + 1, len(runs) + 1)
         methods = {f"{sm}": {"steps": st, **r} for (sm, st), r in zip(runs[1:], results[1:])}
         methods["mean"] = {"steps": 0, **landing_stats(np.full(samples, self.mean_action),

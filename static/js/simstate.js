@@ -275,6 +275,8 @@ export function describeArgs(ui, args) {
   const parts = Object.entries(args || {})
     .filter(([k]) => schema[k] && schema[k].type !== "choice" && !(k in (ui.manifest.evaluate?.args || {})))
     .map(([k, v]) => `${schema[k].label || humanize(k)} ${typeof v === "number" ? +v.toPrecision(4) : v}`);
-  return parts.length ? `At the current settings: ${parts.join(", ")}. Every method, same seeds.`
-                      : "Every method, same seeds.";
+  // "every method" only where the sim names more than one (GAIL trains one policy)
+  const same = Object.keys(ui.manifest.labels || {}).length > 1 ? "Every method, same seeds."
+                                                                  : "Seeded: the same settings give the same numbers.";
+  return parts.length ? `At the current settings: ${parts.join(", ")}. ${same}` : same;
 }

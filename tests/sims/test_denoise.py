@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sims.base import CommandError
-from sims.denoise import CFG, DEFAULT_STEPS, demo_actions, landing_stats
+from sims.denoise import CFG, DEFAULT_STEPS, HOLD_FRAMES, demo_actions, landing_stats
 
 
 @pytest.fixture
@@ -35,7 +35,23 @@ def test_evaluate_compares_both_samplers_with_mean_regression(sim):
     # the MSE regressor's single action sits in the dead valley between the peaks
     assert m["methods"]["mean"]["valley_fraction"] == 1.0
     assert m["methods"]["mean"]["near_mode_fraction"] == 0.0
+    # ... and counts as neither side: it never swerved
+    assert m["methods"]["mean"]["left_fraction"] == m["methods"]["mean"]["right_fraction"] == 0.0
     json.dumps(m)
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_your_row_at_a_reference_setting_gives_the_reference_numbers(sim, sampler):
+    m = sim.evaluate(sampler=sampler, steps=DEFAULT_STEPS[sampler], samples=300, seed=4)
+    ref = {k: v for k, v in m["methods"][sampler].items() if k != "steps"}
+    assert {k: m[k] for k in ref} == ref
+    other = sim.evaluate(sampler=sampler, steps=DEFAULT_STEPS[sampler] - 1, samples=300, seed=4)
+    assert other["methods"][sampler] == m["methods"][sampler]   # the reference rows stand
+
+
+def test_sample_is_played_by_the_page(sim):
+    spec = sim.manifest()["commands"]["sample"]
+    assert spec["returns_state"] and spec["then_run"]
 
 
 def test_mean_regression_learns_the_demos_average(sim):
@@ -78,8 +94,10 @@ def test_a_batch_streams_every_denoising_step_then_lands(sim):
 
 def test_the_next_batch_drops_after_a_pause(sim):
     sim.reset({"sampler": "ddim", "steps": 10, "count": 8}, seed=0)
-    states = [sim.step() for _ in range(10 + 20)]
+    states = [sim.step() for _ in range(10 + HOLD_FRAMES)]
     assert states[9]["landed"] and states[-1]["batch"] == 2 and states[-1]["step"] == 0
+    assert all(s["landed"] and s["batch"] == 1 for s in states[9:-1])   # held, not redealt
+    assert HOLD_FRAMES >= 30                                            # ≥ 1 s at 30 fps
 
 
 def test_sample_command_drops_fresh_noise_with_new_params(sim):

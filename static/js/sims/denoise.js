@@ -138,7 +138,8 @@ export default {
       pct(data.near_mode_fraction), pct(data.valley_fraction), pct(data.left_fraction),
       pct(data.right_fraction)]);
     return {
-      caption: `${data.samples} samples each; near a peak: within 0.2; valley: |a| < 0.2`,
+      caption: `${data.samples} samples each · near a peak: within 0.2 · valley: |a| < 0.2 · ` +
+        "left / right: beyond the valley (the mean is neither) · same settings, same seed, same numbers",
       columns: ["", "steps", "near a peak", "valley", "left", "right"],
       rows,
     };
