@@ -376,10 +376,10 @@ class WindSim(Sim):
     title = "Privileged teacher, history student"
     chapter = 4
     params = {
-        "wind": Param("float", 0.8, min=-1.5, max=1.5, label="wind",
+        "wind": Param("float", 0.8, min=-1.5, max=1.5, label="Wind",
                       help="force pushing the robot off the line (+ = up)"),
         "student": Param("choice", "history", choices=("history", "memoryless"),
-                         label="student", help="what the student sees"),
+                         label="Student", help="what the student sees"),
     }
     evaluation = Evaluate({"episodes": Param("int", 200, min=1, max=2000, label="episodes")})
     labels = {"history": "With history", "memoryless": "Memoryless", "teacher": "Teacher",
@@ -478,5 +478,10 @@ class WindSim(Sim):
             "memoryless_estimate_error": r4(np.abs(mw[:, late] - wind).mean()),
             "bc_student_error_late": r4(be[:, late].mean()),
             "error_curve": {k: [r4(e) for e in out[k][0].mean(0)[::8]] for k in runs},
+            # every policy in the same columns (the teacher's guess is the wind it is told)
+            "methods": {k: {"error": r4(e.mean()), "early_error": r4(e[:, early].mean()),
+                            "late_error": r4(e[:, late].mean()),
+                            "wind_estimate_error": r4(np.abs(w[:, late] - wind).mean())}
+                        for k, (e, w) in out.items()},
             "wind": r4(wind), "episodes": episodes,
         }

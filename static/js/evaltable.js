@@ -103,6 +103,7 @@ export function tableElement({ caption, columns, rows, rowHeaders }) {
       const td = document.createElement(i === 0 && rowHeaders ? "th" : "td");
       if (i === 0 && rowHeaders) td.scope = "row";
       td.textContent = typeof cell === "number" ? formatValue("", cell) : String(cell ?? "—");
+      if (columns[i]) td.dataset.label = columns[i];   // a phone shows each row as a card of label: value
       tr.appendChild(td);
     });
   }

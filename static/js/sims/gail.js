@@ -7,6 +7,12 @@ import { color, scale, polyline, dots, label, axes } from "../draw.js";
 
 const NARROW = 560;  // CSS px: below this the plots go under the field
 
+/** v to d decimals with a true minus sign, never "−0.000" (a value that rounds to zero is 0). */
+function fixed(v, d) {
+  const t = Math.abs(v).toFixed(d);
+  return v < 0 && Number(t) !== 0 ? `−${t}` : t;
+}
+
 function layout(view) {
   if (view.width < NARROW) {
     const padL = 52, padR = 12, padT = 40;
@@ -108,10 +114,12 @@ export default {
     const st = view.state;
     if (!st) return "";
     const acc = st.accuracy === null || st.accuracy === undefined ? "—" : `${(100 * st.accuracy).toFixed(0)} %`;
-    const dist = st.distance === null || st.distance === undefined ? "—" : st.distance.toFixed(3);
+    const dist = st.distance === null || st.distance === undefined ? "—" : fixed(st.distance, 3);
     const th = st.theta || {};
-    return `round ${st.round} · D accuracy ${acc} · distance ${dist} · policy a ≈ ${(th.theta0 ?? 0).toFixed(2)} ` +
-      `${(th.theta1 ?? 0) < 0 ? "−" : "+"} ${Math.abs(th.theta1 ?? 0).toFixed(2)}·s, σ ${(th.sigma ?? 0).toFixed(2)}`;
+    const slope = th.theta1 ?? 0;
+    const sign = slope < 0 && Number(Math.abs(slope).toFixed(2)) !== 0 ? "−" : "+";
+    return `round ${st.round} · D accuracy ${acc} · distance ${dist} · policy a ≈ ${fixed(th.theta0 ?? 0, 2)} ` +
+      `${sign} ${Math.abs(slope).toFixed(2)}·s, σ ${fixed(th.sigma ?? 0, 2)}`;
   },
 
   evaluateTable(data) {
@@ -122,7 +130,7 @@ export default {
       columns: ["", "first round", "final"],
       rows: [
         ["D's accuracy on fresh pairs", pct(data.initial_accuracy), pct(data.final_accuracy)],
-        ["distance to the expert", data.initial_distance.toFixed(3), data.final_distance.toFixed(3)],
+        ["distance to the expert", fixed(data.initial_distance, 3), fixed(data.final_distance, 3)],
       ],
     };
   },

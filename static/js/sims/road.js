@@ -45,7 +45,8 @@ function drawInset(ctx, view, scene, frames, st) {
   polyline(ctx, scene.centre.map(map), { stroke: color("teal"), width: 1.5 });
   polyline(ctx, frames.map((f) => map([f.x, f.y])), { stroke: color("warm"), width: 1.5 });
   if (st) dots(ctx, [map([st.x, st.y])], { fill: st.crashed ? color("red") : color("warm"), r: 3.5, stroke: color("ink") });
-  label(ctx, "whole road", box.x + 6, box.y + box.h - 6, { fill: color("muted"), size: 12 });
+  // named under the box, so the label never sits on the road or the car inside it
+  label(ctx, "inset: whole road", box.x + box.w, box.y + box.h + 15, { fill: color("muted"), size: 12, align: "right" });
 }
 
 export default {
@@ -53,7 +54,7 @@ export default {
   legend: [
     { color: "teal", label: "expert's demonstrations (band)" },
     { color: "warm", label: "learner's car and trail" },
-    { color: "ink", label: "slip (random wrong steering)" },
+    { color: "ink", label: "ring on the trail: a slip (random wrong steering)" },
     { color: "red", label: "crash margin" },
   ],
 

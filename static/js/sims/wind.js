@@ -45,7 +45,7 @@ export default {
     return typeof window !== "undefined" && window.innerWidth < NARROW ? 0.9 : 16 / 10;
   },
   legend: [
-    { color: "warm", label: "robot (student: sees only its history)" },
+    { color: "warm", label: "robot, driven by the student you chose (never told the wind)" },
     { color: "teal", label: "teacher's ghost (told the wind)" },
   ],
 
@@ -71,7 +71,8 @@ export default {
     if (st) {
       dots(ctx, [[tx(st.t * dt), ty(clamp(st.ghost))]], { fill: color("teal"), r: 5, stroke: color("card") });
       dots(ctx, [[tx(st.t * dt), ty(clamp(st.x))]], { fill: color("warm"), r: 7, stroke: color("card") });
-      const who = st.student === "memoryless" ? "memoryless student" : `history student (last ${scene.history || 50} steps)`;
+      const name = view.labels[st.student] || st.student;
+      const who = st.student === "history" ? `Student: ${name} (last ${scene.history || 50} steps)` : `Student: ${name}`;
       const narrow = view.width < NARROW;
       label(ctx, `${who} · t = ${(st.t * dt).toFixed(1)} s`, L.track.x - (narrow ? 40 : 0),
         L.track.y - (narrow ? 26 : 8), { weight: 600 });
@@ -113,18 +114,17 @@ export default {
       ` · robot off by ${Math.abs(st.x).toFixed(3)}, teacher ${Math.abs(st.ghost).toFixed(3)}`;
   },
 
-  evaluateTable(data) {
+  evaluateTable(data, labels) {
     const f = (v) => (v === undefined || v === null ? "—" : v.toFixed(3));
+    const rows = Object.entries(data.methods || {}).map(([k, m]) => [
+      labels[k] || k, f(m.error), f(m.early_error), f(m.late_error), f(m.wind_estimate_error),
+    ]);
     return {
-      caption: `${data.episodes} episodes at wind ${f(data.wind)} · error = mean distance from the centre line` +
-        ` (early = first 20 %, late = second half) · guess error = mean |ŵ − w| late in the episode`,
-      columns: ["", "error", "early", "late", "guess error"],
-      rows: [
-        ["Teacher (told the wind)", f(data.teacher_error), "—", "—", "0"],
-        ["Student, history (DAgger)", "—", f(data.student_error_early), f(data.student_error_late), f(data.wind_estimate_error)],
-        ["Student, memoryless (DAgger)", f(data.memoryless_error), "—", "—", f(data.memoryless_estimate_error)],
-        ["Student, history (plain BC)", "—", "—", f(data.bc_student_error_late), "—"],
-      ],
+      caption: `${data.episodes} episodes at wind ${f(data.wind)}, the same gusts for every policy · ` +
+        "error = mean distance from the centre line (early = first 20 %, late = second half) · " +
+        "wind guess error = mean |ŵ − w| in the second half (the teacher is told w)",
+      columns: ["", "error", "early", "late", "wind guess error"],
+      rows,
     };
   },
 };
