@@ -43,8 +43,9 @@ lint: $(VENV)/.installed-test
 	$(BIN)/ruff check server sims labs tests
 	$(BIN)/mypy
 
+# every SPEC §10 figure beside its target and same-run baseline (< 15 min; BENCHMARKS.md)
 bench: $(VENV)/.installed-test
-	$(BIN)/python tests/bench/bench_sessions.py
+	$(BIN)/python tests/bench/run_all.py
 
 clean:
 	rm -rf $(VENV) .cache lecture-data

@@ -1,6 +1,12 @@
 """Benchmark (not a test): N concurrent sim sessions at 30 fps vs a bare FastAPI WebSocket.
 
     .venv/bin/python tests/bench/bench_sessions.py [--sessions 200] [--seconds 10] [--sim road]
+        [--frames delta|full] [--class-at-once] [--json]
+
+``--class-at-once``: a class opening a chapter together — every session is a registered
+student with its own token, all connect within one second (spread evenly), and each sends
+``reset`` as soon as ``ready`` comes and ``run`` as soon as the reset's frame does; printed
+beside the rest: connect → ``ready`` (SPEC: ≤ 0.5 s) and the gaps from the very first frame.
 
 Starts the real app (uvicorn, loopback, temp data dir, the test model cache) in a
 subprocess, opens N sockets that each `reset` and `run` at 30 fps, and measures on the
@@ -82,9 +88,12 @@ def wait_port(port: int, timeout: float = 60.0) -> None:
 
 async def one_session(url: str, seconds: float, fps: float, stats: dict) -> None:
     try:
+        await asyncio.sleep(stats.get("delay", 0.0))
+        t_connect = time.perf_counter()
         async with websockets.connect(url, max_size=2**22, open_timeout=60) as ws:
             while json.loads(await ws.recv())["type"] != "ready":
                 pass
+            stats["ready"].append(time.perf_counter() - t_connect)
             await ws.send(json.dumps({"type": "reset", "seed": 1, "params": stats["params"]}))
             while json.loads(await ws.recv())["type"] != "frame":
                 pass
@@ -112,6 +121,7 @@ async def one_session(url: str, seconds: float, fps: float, stats: dict) -> None
                 last = now
                 stats["frames"] += 1
                 stats["bytes"] = max(stats["bytes"], len(raw))
+                stats["total_bytes"] += len(raw)
                 if now >= end:
                     break
     except Exception as e:  # noqa: BLE001 — a dropped session is a result, not a crash
@@ -119,14 +129,19 @@ async def one_session(url: str, seconds: float, fps: float, stats: dict) -> None
         stats["errors"].append(repr(e)[:120])
 
 
-async def measure(url: str, n: int, seconds: float, fps: float, params: dict) -> dict:
-    per = [{"gaps": [], "first": [], "_seen": set(), "frames": 0, "bytes": 0, "dropped": 0,
-            "errors": [], "params": params} for _ in range(n)]
+async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
+                  tokens: list[str] | None = None, spread: float = 0.0) -> dict:
+    per = [{"gaps": [], "first": [], "ready": [], "_seen": set(), "frames": 0, "bytes": 0,
+            "total_bytes": 0, "dropped": 0, "errors": [], "params": params,
+            "url": url + (("&" if "?" in url else "?") + f"token={tokens[i]}" if tokens else ""),
+            "delay": spread * i / max(1, n)} for i in range(n)]
     t0 = time.perf_counter()
-    await asyncio.gather(*(one_session(url, seconds, fps, s) for s in per))
+    await asyncio.gather(*(one_session(s["url"], seconds, fps, s) for s in per))
     wall = time.perf_counter() - t0
     gaps = sorted(g for s in per for g in s["gaps"])
     firsts = sorted(f for s in per for f in s["first"])
+    readies = sorted(f for s in per for f in s["ready"])
+    frames = sum(s["frames"] for s in per)
 
     def q(xs, p):
         return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
@@ -134,8 +149,24 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict) ->
     return {"frames_per_s": sum(s["frames"] for s in per) / seconds, "wall_s": wall,
             "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
             "first_frame_p50_ms": q(firsts, 0.5), "first_frame_p99_ms": q(firsts, 0.99),
+            "ready_p50_ms": q(readies, 0.5), "ready_p99_ms": q(readies, 0.99),
             "dropped": sum(s["dropped"] for s in per), "frame_bytes": max(s["bytes"] for s in per),
+            "mean_frame_bytes": sum(s["total_bytes"] for s in per) / max(1, frames),
             "errors": [e for s in per for e in s["errors"]][:3]}
+
+
+def register(port: int, n: int) -> list[str]:
+    """n students registered before the class starts (each gets its own token)."""
+    import httpx
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
+        out = []
+        for i in range(n):
+            # each from its own loopback address, as from its own laptop (per-address limits)
+            r = c.post("/api/students", json={"name": f"Student {i}"},
+                       headers={"X-Forwarded-For": f"127.0.{i // 250}.{i % 250 + 1}"})
+            r.raise_for_status()
+            out.append(r.json()["token"])
+    return out
 
 
 def start(cmd: list[str], port: int, env: dict | None = None) -> subprocess.Popen:
@@ -149,8 +180,9 @@ def report(name: str, r: dict, n: int, fps: float) -> None:
     print(f"{name:>6}: {r['frames_per_s']:8.0f} frames/s delivered (ideal {n * fps:.0f}) | "
           f"gap p50 {r['gap_p50_ms']:6.1f} ms  p99 {r['gap_p99_ms']:6.1f} ms  max "
           f"{r['gap_max_ms']:6.1f} ms | first frame p50 {r['first_frame_p50_ms']:.1f} ms "
-          f"p99 {r['first_frame_p99_ms']:.1f} ms | dropped {r['dropped']} | "
-          f"{r['frame_bytes']} B/frame", flush=True)
+          f"p99 {r['first_frame_p99_ms']:.1f} ms | ready p50 {r['ready_p50_ms']:.0f} ms p99 "
+          f"{r['ready_p99_ms']:.0f} ms | dropped {r['dropped']} | "
+          f"{r['mean_frame_bytes']:.0f} B/frame (max {r['frame_bytes']})", flush=True)
     for e in r["errors"]:
         print("        error:", e)
 
@@ -162,6 +194,11 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--sim", default="road")
     ap.add_argument("--params", default="{}", help='JSON params for reset, e.g. {"epsilon": 0.06}')
+    ap.add_argument("--frames", default="delta", choices=("delta", "full"),
+                    help="frame encoding (the widget asks for delta)")
+    ap.add_argument("--class-at-once", action="store_true",
+                    help="registered students, each its own token, connecting within 1 s")
+    ap.add_argument("--json", action="store_true", help="print the figures as one JSON line too")
     args = ap.parse_args()
     params = json.loads(args.params)
 
@@ -180,29 +217,41 @@ def main() -> None:
                     "ws_max_size=1048576)")
         server = start([PY, "-c", app_code], port)
         try:
-            sim = asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}",
-                                      args.sessions, args.seconds, args.fps, params))
+            tokens = register(port, args.sessions) if args.class_at_once else None
+            sim = asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}?frames={args.frames}",
+                                      args.sessions, args.seconds, args.fps, params, tokens,
+                                      spread=1.0 if args.class_at_once else 0.0))
         finally:
             server.terminate()
             server.wait()
 
         bare_port = free_port()
-        size = max(0, sim["frame_bytes"] - 60)
+        size = max(0, int(sim["mean_frame_bytes"]) - 60)   # the same bytes per frame
         bare_file = Path(tmp) / "bare_app.py"
         bare_file.write_text(BARE_APP)
         bare = start([PY, str(bare_file), str(size), str(bare_port)], bare_port)
         try:
             base = asyncio.run(measure(f"ws://127.0.0.1:{bare_port}/ws/bare",
-                                       args.sessions, args.seconds, args.fps, {}))
+                                       args.sessions, args.seconds, args.fps, {},
+                                       spread=1.0 if args.class_at_once else 0.0))
         finally:
             bare.terminate()
             bare.wait()
 
-    print(f"\n{args.sessions} sessions × {args.fps:g} fps for {args.seconds:g} s, sim {args.sim!r}")
+    mode = " (a class at once: own tokens, all connecting within 1 s)" if args.class_at_once else ""
+    print(f"\n{args.sessions} sessions × {args.fps:g} fps for {args.seconds:g} s, sim "
+          f"{args.sim!r}, {args.frames} frames{mode}")
     report("sim", sim, args.sessions, args.fps)
     report("bare", base, args.sessions, args.fps)
-    ok = sim["gap_p99_ms"] <= 100 and sim["dropped"] == 0
-    print(f"target (p99 gap ≤ 100 ms, none dropped): {'met' if ok else 'NOT met'}")
+    ok = (sim["gap_p99_ms"] <= 100 and sim["dropped"] == 0 and sim["first_frame_p50_ms"] <= 50
+          and (not args.class_at_once or sim["ready_p99_ms"] <= 500))
+    print(f"target (p99 gap ≤ 100 ms, none dropped, first frame ≤ 50 ms after run"
+          f"{', ready ≤ 0.5 s after connecting' if args.class_at_once else ''}): "
+          f"{'met' if ok else 'NOT met'}")
+    if args.json:
+        print("JSON " + json.dumps({"sim": args.sim, "sessions": args.sessions, "fps": args.fps,
+                                    "class_at_once": args.class_at_once, "frames": args.frames,
+                                    "result": sim, "bare": base, "met": ok}))
 
 
 if __name__ == "__main__":
