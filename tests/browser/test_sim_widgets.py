@@ -88,8 +88,9 @@ def test_widget_draws_runs_and_shows_its_evaluate_table(page, live_server, chapt
         button = widget.locator(f'button[data-command="{name}"]')
         button.click()
         expect(button).to_be_enabled(timeout=60_000)    # the result came back
-        if spec["returns_state"]:                       # a state command leaves the episode paused
-            expect(widget.locator('button[data-action="run"]')).to_have_text("Run")
+        if spec["returns_state"]:    # a state command leaves the episode paused, or plays it
+            expect(widget.locator('button[data-action="run"]')).to_have_text(
+                "Pause" if spec.get("then_run") else "Run")
         _changes(page, sim, shot, timeout=60_000)
         _pause(widget)
 
@@ -99,6 +100,27 @@ def test_widget_draws_runs_and_shows_its_evaluate_table(page, live_server, chapt
     assert table.locator("tbody tr").count() >= 2, f"{sim}: the evaluate table has fewer than two rows"
     expect(widget.locator("table td").first).not_to_be_empty()
     expect(widget.locator(".sim-eval h4")).to_have_text(manifest["evaluate"]["heading"])
+    # every cell names its column, so a phone can show a row as a card of "column: value"
+    unlabelled = widget.locator("table.eval-table").evaluate_all(
+        """ts => ts.flatMap(t => { const cols = [...t.tHead.rows[0].cells].map(c => c.textContent);
+             return [...t.tBodies[0].rows].flatMap(r => [...r.cells].filter((c, i) =>
+               cols[i] && c.dataset.label !== cols[i]).map(c => c.textContent)); })""")
+    assert unlabelled == [], f"{sim}: cells without their column's name: {unlabelled[:5]}"
+    assert page.console_errors == []
+
+
+def test_denoise_sample_plays_the_batch_step_by_step(page, live_server):
+    page.goto(f"{live_server}/chapters/7")
+    widget, canvas = _ready(page, "denoise")
+    detail = widget.locator(".sim-detail")
+    widget.locator('button[data-command="sample"]').click()
+    expect(widget.locator('button[data-action="run"]')).to_have_text("Pause", timeout=30_000)
+    page.wait_for_function("() => /step [1-9]\\d*\\/\\d+/.test(document.querySelector("
+                           "'.sim-widget[data-sim=denoise] .sim-detail').textContent)", timeout=30_000)
+    first = detail.inner_text()
+    page.wait_for_timeout(400)
+    assert detail.inner_text() != first, "the batch does not move after Sample"
+    _pause(widget)
     assert page.console_errors == []
 
 

@@ -46,7 +46,10 @@ function powersOf10(lo, hi) {
 const fmt = (v) => (v >= 1 ? String(+v.toPrecision(3)) : String(+v.toPrecision(1)));
 
 export default {
-  aspect: 4 / 3,
+  // a phone gets a taller canvas: the headline rows and axis labels leave the plot room
+  get aspect() {
+    return typeof window !== "undefined" && window.innerWidth < 520 ? 0.8 : 4 / 3;
+  },
   legend: [
     { color: "warm", label: "BC: ε·H² bound, measured cost" },
     { color: "teal", label: "DAgger: ε·H bound, measured cost" },
