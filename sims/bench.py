@@ -248,7 +248,10 @@ class BenchSim(Sim):
 
     @classmethod
     def train(cls, progress: ProgressFn = no_progress) -> dict:
-        models = bp.train_all(cls.config().train, progress)
+        # the page shows the task: name the method being trained, not its id
+        models = bp.train_all(cls.config().train,
+                              lambda task, done, total: progress(METHOD_LABELS.get(task, task),
+                                                                 done, total))
         return {"methods": models}
 
     def __init__(self, models: Any):

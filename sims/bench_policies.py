@@ -267,7 +267,18 @@ def _beta(rounds):
 
 
 def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict:
+    """Train every method; ``progress(method id, done, total)`` counts the whole job (one share
+    per DAgger round, per plain method and per Diffusion + DAgger round), so it keeps moving."""
     torch.set_num_threads(1)
+    per = 100                                                             # units per share
+    total = per * (cfg.dagger_rounds + 1 + 4 + cfg.chunk_dagger_rounds)
+    share = {"dagger": 0, "bc_chunks": cfg.dagger_rounds + 1}
+    for k, name in enumerate(("gmm", "cvae", "diffusion", "diffusion_dagger")):
+        share[name] = share["bc_chunks"] + 1 + k
+
+    def tell(task, within=0.0, offset=0):
+        progress(task, min(total, per * (share[task] + offset) + int(per * within)), total)
+
     rng = np.random.default_rng(0)
     S, sides = demonstrations()                                           # (N, 3), (N,)
     U = bw.expert_steer(sides, *S.T)                                      # (N,) steering labels
@@ -283,23 +294,23 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     def on_round(i, policy, info):
         if i == 0:
             models["bc"] = {"kind": "steer", "layers": to_weights(policy.model)}
-        progress("dagger", i, cfg.dagger_rounds)
+        tell("dagger", offset=i + 1)
 
     policy, _ = dagger(rollout_fn(cfg.dagger_episodes), expert, fit_fn, cfg.dagger_rounds,
                        demos=(S, U), beta_fn=_beta(cfg.dagger_rounds), rng=rng, on_round=on_round)
     models["dagger"] = {"kind": "steer", "layers": to_weights(policy.model)}
 
     Oj, Cj = jitter(O, rng, cfg.jitter_copies, cfg), np.tile(C, (cfg.jitter_copies, 1))
-    progress("bc_chunks", 0, 1)
+    tell("bc_chunks")
     net = mlp(bw.OBS_DIM, bw.CHUNK_H, 64, 2, seed=0)
     fit(net, Oj, Cj, cfg.bc_chunks)
     models["bc_chunks"] = {"kind": "chunk_mse", "layers": to_weights(net)}
-    progress("gmm", 0, 1)
+    tell("gmm")
     models["gmm"] = {"kind": "gmm", "weights": train_mdn(Oj, Cj, cfg.mdn)}
-    progress("cvae", 0, 1)
+    tell("cvae")
     models["cvae"] = {"kind": "cvae", "weights": train_cvae(Oj, Cj, cfg.cvae)}
-    progress("diffusion", 0, 1)
-    eps = ddpm.train_eps_net(Cj, Oj, cfg.eps)
+    tell("diffusion")
+    eps = ddpm.train_eps_net(Cj, Oj, cfg.eps, progress=lambda i, n: tell("diffusion", i / n))
     models["diffusion"] = {"kind": "diffusion", "weights": eps}
 
     # Diffusion + DAgger: the diffusion policy drives, a queried demonstrator labels the states
@@ -318,7 +329,7 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     def collect_round(learner, b, i):
         if i == 0:
             return None            # the diffusion policy above is round 0, trained on (Oj, Cj)
-        progress("diffusion_dagger", i - 1, rounds)
+        tell("diffusion_dagger", offset=i - 1)
         pol = MixedChunkPolicy(diffusion_policy(learner, cfg.ddim_steps, cfg.n_exec), b)
         noise = rng.uniform(0.0, 0.15, cfg.dagger_episodes)
         st = drive(pol, cfg.dagger_episodes, noise, int(rng.integers(2**31)), record=True).states
@@ -333,7 +344,7 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
 
     learner = dagger_loop(collect_round, refit, rounds, _beta(2 * rounds))
     models["diffusion_dagger"] = {"kind": "diffusion", "weights": learner}
-    progress("diffusion_dagger", cfg.chunk_dagger_rounds, cfg.chunk_dagger_rounds)
+    tell("diffusion_dagger", offset=rounds)
     return models
 
 
