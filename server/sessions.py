@@ -44,8 +44,8 @@ SEND_TIMEOUT_S = 10.0
 
 
 class CommandCancelled(Exception):
-    """Raised inside a command's worker thread at its next progress report once the session
-    that asked for it has gone: the work stops instead of running on for nobody."""
+    """Raised in a command's worker thread at its next progress report once its session has
+    gone: the work stops instead of running on for nobody."""
 
 
 class SlowClient(Exception):
@@ -93,6 +93,18 @@ def manifest_with(sim_cls: type[Sim], server_commands: dict[str, ServerCommand] 
         m = sim_cls.manifest()
         m["commands"].update({name: c.spec() for name, c in commands.items()})
         held = _manifests[key] = (tuple(commands.values()), m)
+    return held[1]
+
+
+_scenes: dict[type, tuple[Any, dict]] = {}
+
+
+def scene_of(sim: Sim) -> dict:
+    """``sim.scene()``, computed once per sim and models: a scene is static geometry (some
+    take a fraction of a second to build — too long for each of a class's sockets)."""
+    held = _scenes.get(type(sim))
+    if held is None or held[0] is not sim.models:
+        held = _scenes[type(sim)] = (sim.models, sim.scene())
     return held[1]
 
 
@@ -196,16 +208,14 @@ class SimSession:
             loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._send_quietly(msg)))
         return progress
 
-    async def _send_quietly(self, msg: P._Msg) -> None:
-        """A send from a callback: a closed or stuck socket is noticed by the session itself."""
+    async def _send_quietly(self, msg: P._Msg) -> None:  # a closed socket is noticed elsewhere
         try:
             await self.send(msg)
         except (SlowClient, WebSocketDisconnect, RuntimeError, OSError):
             pass
 
     # ---- lifecycle ------------------------------------------------------------------------
-    def _drop(self, reason: BaseException) -> None:
-        """End the session from one of its tasks (a client that stopped reading)."""
+    def _drop(self, reason: BaseException) -> None:  # from a task: the client stopped reading
         if self._dropped is not None and not self._dropped.done():
             self._dropped.set_exception(reason)
 
@@ -247,7 +257,7 @@ class SimSession:
             manifest = self.manifest()
             await self.send(P.Ready(sim=self.sim_cls.id, params=dict(self.sim.p),
                                     schema=manifest["params"], commands=self.command_names(),
-                                    scene=self.sim.scene(), manifest=manifest))
+                                    scene=scene_of(self.sim), manifest=manifest))
             while True:
                 raw = await self._receive()
                 if not await self._handle_raw(raw):
@@ -373,7 +383,8 @@ class SimSession:
             await self._advance()
         elif isinstance(msg, P.Command):
             if msg.name in self.server_commands:
-                self.command_task = asyncio.ensure_future(self._server_command(msg.name, msg.args))
+                self.command_task = asyncio.ensure_future(
+                    self._guarded(self._run_server_command(msg.name, msg.args)))
                 return
             spec = self.sim_cls.commands.get(msg.name)
             if spec is None and msg.name != "evaluate":
@@ -382,7 +393,8 @@ class SimSession:
                 return
             if spec is not None and spec.returns_state:
                 self._stop_running()
-            self.command_task = asyncio.ensure_future(self._command(msg.name, msg.args))
+            self.command_task = asyncio.ensure_future(
+                self._guarded(self._run_command(msg.name, msg.args)))
 
     # ---- running --------------------------------------------------------------------------
     def _stop_running(self) -> None:
@@ -428,9 +440,10 @@ class SimSession:
             self.phase = Phase.IDLE
             self._drop(e)
 
-    async def _command(self, name: str, args: dict) -> None:
+    async def _guarded(self, work: Awaitable[None]) -> None:
+        """A command's coroutine: a client that stopped reading drops the session."""
         try:
-            await self._run_command(name, args)
+            await work
         except SlowClient as e:
             self._drop(e)
         except (WebSocketDisconnect, RuntimeError):
@@ -470,14 +483,6 @@ class SimSession:
             self.phase = Phase.DONE if sim.done else (
                 Phase.IDLE if self.phase is Phase.DONE else self.phase)
             await self.send_frame(sim.state(), full=True)
-
-    async def _server_command(self, name: str, args: dict) -> None:
-        try:
-            await self._run_server_command(name, args)
-        except SlowClient as e:
-            self._drop(e)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
 
     async def _run_server_command(self, name: str, args: dict) -> None:
         try:

@@ -273,8 +273,20 @@ def train_policies(cfg: RoadConfig = CFG, progress: ProgressFn = no_progress) ->
     return saved
 
 
+_policies: list[tuple[dict, dict[str, NetPolicy]]] = []   # (models, policies), newest last
+
+
 def load_policies(models: dict) -> dict[str, NetPolicy]:
-    return {"bc": NetPolicy(models["bc"]), "dagger": NetPolicy(models["dagger"])}
+    """The policies of trained ``models`` (a fresh dict; the policies, read-only tables, are
+    built once per models: building a table runs the net over every observation, ≈ 0.1 s —
+    too much for each of a class's sockets)."""
+    for held, policies in _policies:
+        if held is models:
+            return dict(policies)
+    policies = {"bc": NetPolicy(models["bc"]), "dagger": NetPolicy(models["dagger"])}
+    _policies.append((models, policies))
+    del _policies[:-4]
+    return dict(policies)
 
 
 def expert_state_error(policy, cfg: RoadConfig = CFG) -> float:
