@@ -28,7 +28,9 @@ def hash_token(token: str) -> str:
 
 def is_instructor_token(request: Request, token: str | None) -> bool:
     expected = request.app.state.instructor_token
-    return bool(token) and bool(expected) and hmac.compare_digest(token.encode(), expected.encode())
+    if not token or not expected:
+        return False
+    return hmac.compare_digest(token.encode(), expected.encode())
 
 
 def student_for_token(db: Session, token: str | None) -> Student | None:

@@ -170,7 +170,7 @@ def test_sims_list_all_seven_with_schemas_and_commands(client):
     by_id = {s["id"]: s for s in sims}
     assert by_id["road"]["params"]["epsilon"]["default"] == 0.06
     assert by_id["road"]["params"]["method"]["choices"] == ["bc", "dagger"]
-    assert by_id["bench"]["params"]["noise"]["default"] == 0.05
+    assert by_id["bench"]["params"]["noise"]["default"] == 0.08   # SPEC v2 §6
     assert by_id["wind"]["params"]["wind"]["default"] == 0.8
     assert by_id["bounds"]["params"]["max_horizon"]["default"] == 200
     assert set(by_id["denoise"]["params"]) >= {"sampler", "steps"}

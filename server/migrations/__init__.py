@@ -32,7 +32,9 @@ def config(engine: Engine | None = None) -> Config:
 
 
 def head() -> str:
-    return ScriptDirectory.from_config(config()).get_current_head()
+    current = ScriptDirectory.from_config(config()).get_current_head()
+    assert current is not None, "the migrations folder has no revision"
+    return current
 
 
 def current(engine: Engine) -> str | None:

@@ -6,8 +6,9 @@ from sqlalchemy.orm import Session
 from .. import content
 from ..auth import current_student, rate_limited
 from ..db import QuizAttempt, Student, get_db
+from .errors import errors
 
-router = APIRouter(prefix="/api/quizzes", tags=["quizzes"])
+router = APIRouter(prefix="/api/quizzes", tags=["quizzes"], responses=errors(422))
 
 
 class Answer(BaseModel):
@@ -35,7 +36,7 @@ def list_quizzes() -> list[dict]:
 
 
 @router.post("/{quiz_id}/answers", response_model=Feedback,
-             responses={429: {"description": "too many answers from this student"}})
+             responses=errors(401, 404, 429, _429="too many answers from this student"))
 def answer(quiz_id: str, body: Answer, request: Request,
            student: Student = Depends(current_student),
            db: Session = Depends(get_db)) -> Feedback:
@@ -52,4 +53,4 @@ def answer(quiz_id: str, body: Answer, request: Request,
     db.commit()
     attempt = db.scalar(select(func.count()).select_from(QuizAttempt).where(
         QuizAttempt.student_id == student.id, QuizAttempt.quiz_id == quiz_id))
-    return Feedback(correct=correct, explanation=quiz.explanations[body.choice], attempt=attempt)
+    return Feedback(correct=correct, explanation=quiz.explanations[body.choice], attempt=attempt or 1)

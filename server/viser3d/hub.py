@@ -119,8 +119,8 @@ class ViserHub:
         with contextlib.redirect_stdout(io.StringIO()):
             server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False,
                                        label="Imitation learning · 3-D")
-        server.request_share_url = _no_share_url
-        server.disconnect_share_url = _no_share_url
+        server.request_share_url = _no_share_url  # type: ignore[method-assign]
+        server.disconnect_share_url = _no_share_url  # type: ignore[method-assign]
         server.gui.configure_theme(show_share_button=False, show_logo=False, dark_mode=False,
                                    brand_color=(14, 138, 134))
         server.gui.main_panel.dock_right()

@@ -179,7 +179,7 @@ def _blocked(data: bytes) -> bool:
 async def viser_socket(websocket: WebSocket, key: str) -> None:
     hub = _hub(websocket.app)
     room = hub.room(key) if hub is not None else None
-    if room is None or not same_origin(websocket.headers.get("origin"),
+    if hub is None or room is None or not same_origin(websocket.headers.get("origin"),
                                        websocket.headers.get("host")):
         await websocket.close(_POLICY)   # before accept: the handshake is refused (HTTP 403)
         return

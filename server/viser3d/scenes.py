@@ -106,7 +106,9 @@ class SceneView:
         self.static = scene
         self.sc = client.scene
         self.status = client.gui.add_markdown(self.title(), order=0)
-        self._status_text, self._status_at, self._status_phase = None, 0.0, None
+        self._status_text: str | None = None
+        self._status_at = 0.0
+        self._status_phase: str | None = None
         self.legend = client.gui.add_markdown(self.legend_text(), order=1)
         self.build()
         pos, at = self.camera_pose()
@@ -131,7 +133,7 @@ class SceneView:
             self.status.content = text
             self._status_text, self._status_at, self._status_phase = text, now, snap.phase
 
-    def title(self) -> str:
+    def title(self, snap: Snapshot | None = None) -> str:
         return ""
 
     def legend_text(self) -> str:
@@ -215,9 +217,9 @@ class BenchView(SceneView):
                          np.float32)
         self.cross = sc.add_line_segments("/failure", cross, RED, thickness=0.09, visible=False)
         self._trail_len = -1
-        self._plan = None
-        self._label = None
-        self._pose = None
+        self._plan: Any = None
+        self._label: str | None = None
+        self._pose: tuple[float, float, float] | None = None
 
     def title(self, snap: Snapshot | None = None) -> str:
         if snap is None or snap.state is None:
@@ -231,7 +233,7 @@ class BenchView(SceneView):
                  else f"took the {st['fork']} fork" if st.get("fork") else "driving")
         seed = f" · seed {snap.seed}" if snap.seed is not None else ""
         return (f"### The imitation bench · {name}\n"
-                f"noise {float(noise):.3f}{seed}  \n"
+                f"noise {float(noise or 0.0):.3f}{seed}  \n"
                 f"step {st.get('t', snap.step)} · {where} · **{_phase_text(snap)}**")
 
     def update(self, snap: Snapshot) -> None:
@@ -354,8 +356,8 @@ class WindView(SceneView):
         empty = np.zeros((1, 2, 3), np.float32)
         self.robot_track = sc.add_line_segments("/robot_track", empty, WARM, thickness=0.06)
         self.ghost_track = sc.add_line_segments("/teacher_track", empty, TEAL, thickness=0.045)
-        self._wind = None
-        self._estimate = None
+        self._wind: float | None = None
+        self._estimate: float | None = None
         self._hist_len = -1
 
     def _field_mesh(self, wind: float):
