@@ -5,8 +5,9 @@ from sqlalchemy.orm import Session
 from .. import content
 from ..auth import optional_student
 from ..db import ChapterVisit, Student, get_db
+from .errors import errors
 
-router = APIRouter(prefix="/api", tags=["chapters"])
+router = APIRouter(prefix="/api", tags=["chapters"], responses=errors(422))
 
 
 class ChapterSummary(BaseModel):
@@ -40,7 +41,9 @@ def list_chapters() -> list[dict]:
     return [_meta(ch) for ch in content.chapters()]
 
 
-@router.get("/chapters/{chapter_id}", response_model=Chapter)
+# public: a token is optional (it only marks the chapter as opened), so either way is declared
+@router.get("/chapters/{chapter_id}", response_model=Chapter, responses=errors(404),
+            openapi_extra={"security": [{}, {"HTTPBearer": []}]})
 def get_chapter(chapter_id: int, student: Student | None = Depends(optional_student),
                 db: Session = Depends(get_db)) -> dict:
     """The chapter with its HTML; opening it with a student token marks it as opened."""

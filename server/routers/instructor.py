@@ -22,11 +22,12 @@ from ..instructor.progress import class_progress, item_analysis
 from ..instructor.regrade import Busy, Regrades
 from ..instructor.roster import RosterInvalid, import_roster, reissue
 from ..labs.registry import registry
+from .errors import errors
 
 router = APIRouter(prefix="/api/instructor", tags=["instructor"],
                    dependencies=[Depends(require_instructor)],
-                   responses={401: {"description": "no or a wrong instructor token"},
-                              403: {"description": "a student's token"}})
+                   responses=errors(401, 403, 422, _401="no or a wrong instructor token",
+                                    _403="a student's token"))
 
 
 def _link(request: Request, code: str) -> str:
@@ -38,7 +39,7 @@ class JoinCode(BaseModel):
     join_link: str
 
 
-@router.get("/join-code", response_model=JoinCode)
+@router.get("/join-code", response_model=JoinCode, responses=errors(404))
 def get_join_code(request: Request) -> dict:
     """The code students give to register while the server runs with --class-mode."""
     code = request.app.state.join_code
@@ -72,8 +73,9 @@ CSV_BODY = {"requestBody": {"required": True, "content": {"text/csv": {"schema":
 
 
 @router.post("/roster", response_model=RosterResult, status_code=201, openapi_extra=CSV_BODY,
-             responses={415: {"description": "not text/csv"},
-                        422: {"description": "bad rows, by line number; nothing imported"}})
+             responses=errors(415, 422, _415="not text/csv",
+                              _422="bad rows, by line number (also listed in `errors`); "
+                                   "nothing imported"))
 async def post_roster(request: Request, db: Session = Depends(get_db)):
     """Import a roster (CSV ``name,email``, header optional). Each new student gets a personal
     join link; an e-mail already imported is not duplicated. One bad row refuses the file."""
@@ -110,7 +112,7 @@ class JoinLink(BaseModel):
     join_link: str
 
 
-@router.post("/students/{student_id}/join-link", response_model=JoinLink)
+@router.post("/students/{student_id}/join-link", response_model=JoinLink, responses=errors(404))
 def new_join_link(student_id: str, request: Request, db: Session = Depends(get_db)) -> dict:
     """A new personal join link for one student (the old one stops working)."""
     student = db.get(Student, student_id)
@@ -296,8 +298,8 @@ def _regrades(request: Request) -> Regrades:
 
 
 @router.post("/labs/{lab_id}/regrade", response_model=RegradeStatus, status_code=202,
-             responses={404: {}, 409: {"description": "this lab is being regraded already"},
-                        503: {"description": "the grader is unavailable"}})
+             responses=errors(404, 409, 503, _409="this lab is being regraded already",
+                              _503="the grader is unavailable"))
 def regrade(lab_id: str, request: Request) -> dict:
     """Grade every stored submission of the lab again with its current hidden tests. Answers
     at once (202); poll ``GET /api/instructor/regrades/{id}`` for progress and the summary."""
@@ -318,7 +320,7 @@ def regrade(lab_id: str, request: Request) -> dict:
     return job.status()
 
 
-@router.get("/regrades/{job_id}", response_model=RegradeStatus)
+@router.get("/regrades/{job_id}", response_model=RegradeStatus, responses=errors(404))
 def regrade_status(job_id: str, request: Request) -> dict:
     """A regrade's progress; once ``state`` is ``done``, how many scores changed, up and down."""
     job = _regrades(request).get(job_id)

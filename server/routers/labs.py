@@ -26,9 +26,10 @@ from ..labs.driver import Runner, limits_of, new_id
 from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
 from ..labs.registry import Lab, Registry, registry
 from ..labs.store import ResultWriter, storage_problem
+from .errors import errors
 from ..labs.service import ADDRESS_SECONDS_PER_MINUTE, PER_ADDRESS, LabService, Refused
 
-router = APIRouter(prefix="/api", tags=["labs"])
+router = APIRouter(prefix="/api", tags=["labs"], responses=errors(422))
 
 HISTORY_LIMIT = 100
 _service_lock = threading.Lock()
@@ -94,18 +95,19 @@ def list_labs(labs: Registry = Depends(get_registry)) -> list[LabSummary]:
     return [LabSummary(**lab.summary()) for lab in sorted(labs.all(), key=lambda l: l.chapter)]
 
 
-@router.get("/labs/{lab_id}", response_model=LabDetail)
+@router.get("/labs/{lab_id}", response_model=LabDetail, responses=errors(404))
 def get_lab(lab_id: str, labs: Registry = Depends(get_registry)) -> LabDetail:
     """Instructions (Markdown) and starter code; never the reference or the hidden tests."""
     return LabDetail(**_lab(labs, lab_id).public())
 
 
 @router.post("/labs/{lab_id}/submissions", status_code=201, response_model=LabResult,
-             responses={403: {}, 413: {"description": "code over the grader's size limit"},
-                        422: {"description": "code that is not valid UTF-8 text"},
-                        429: {"description": "in flight already, a rate or grading-time limit, "
-                                             "or the queue is full"},
-                        503: {"description": "the sandboxed grader is unavailable"}})
+             responses=errors(401, 403, 404, 413, 422, 429, 503,
+                              _413="code over the grader's size limit",
+                              _422="code that is not valid UTF-8 text, or a malformed body",
+                              _429="in flight already, a rate or grading-time limit, or the "
+                                   "queue is full",
+                              _503="the sandboxed grader or the database is unavailable"))
 async def submit(lab_id: str, body: SubmissionIn, request: Request,
                  student: Student = Depends(current_student),
                  auth_db: Session = Depends(get_db),
@@ -194,7 +196,7 @@ def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, stude
 
 
 @router.get("/submissions/{submission_id}", response_model=SubmissionDetail,
-            responses={403: {}, 404: {}})
+            responses=errors(401, 403, 404))
 def get_submission(submission_id: str, who: Principal = Depends(current_student_or_instructor),
                    db: Session = Depends(get_db)) -> SubmissionDetail:
     """One graded result, with its code; for its owner or the instructor."""
@@ -208,7 +210,8 @@ def get_submission(submission_id: str, who: Principal = Depends(current_student_
     return SubmissionDetail(**dict(sub.result or {}), code=sub.code)
 
 
-@router.get("/labs/{lab_id}/submissions", response_model=list[LabResult])
+@router.get("/labs/{lab_id}/submissions", response_model=list[LabResult],
+            responses=errors(401, 404))
 def my_submissions(lab_id: str, student: Student = Depends(current_student),
                    db: Session = Depends(get_db),
                    labs: Registry = Depends(get_registry)) -> list[LabResult]:

@@ -12,8 +12,9 @@ from sqlalchemy.orm import Session
 from .. import content
 from ..auth import current_student, hash_token, new_token, rate_limited
 from ..db import ChapterVisit, QuizAttempt, SimRun, Student, Submission, get_db, utcnow
+from .errors import errors
 
-router = APIRouter(prefix="/api", tags=["students"])
+router = APIRouter(prefix="/api", tags=["students"], responses=errors(422))
 
 
 class NewStudent(BaseModel):
@@ -36,8 +37,8 @@ def register_limit(request: Request) -> None:
 
 @router.post("/students", status_code=201, response_model=Created,
              dependencies=[Depends(register_limit)],
-             responses={403: {"description": "class mode: a wrong or missing join code"},
-                        429: {"description": "too many registrations from this address"}})
+             responses=errors(403, 429, _403="class mode: a wrong or missing join code",
+                              _429="too many registrations from this address"))
 def create_student(body: NewStudent, request: Request, db: Session = Depends(get_db)) -> Created:
     """Register a student; the token is shown once — keep it (the browser stores it).
 
@@ -130,7 +131,7 @@ class Me(BaseModel):
     progress: Progress
 
 
-@router.patch("/me", response_model=Me)
+@router.patch("/me", response_model=Me, responses=errors(401))
 def rename(body: Rename, student: Student = Depends(current_student),
            db: Session = Depends(get_db)) -> dict:
     """Change the caller's display name; progress is kept."""
@@ -142,7 +143,7 @@ def rename(body: Rename, student: Student = Depends(current_student),
     return me(student=student, db=db) | {"name": name}
 
 
-@router.get("/me", response_model=Me)
+@router.get("/me", response_model=Me, responses=errors(401))
 def me(student: Student = Depends(current_student), db: Session = Depends(get_db)) -> dict:
     """The caller's identity and progress."""
     return {"id": student.id, "name": student.name, "email": student.email,
