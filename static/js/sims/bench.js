@@ -66,7 +66,10 @@ function banner(ctx, view, text, fill) {
 }
 
 export default {
-  aspect: 2.2,
+  // the whole lane is long and flat; a phone follows the car in a taller window
+  get aspect() {
+    return typeof window !== "undefined" && window.innerWidth < NARROW ? 1.4 : 2.2;
+  },
   legend: [
     { color: "teal", label: "where the two demonstrators drove (one per fork)" },
     { color: "warm", label: "learner's car, trail and planned chunk (dashed)" },

@@ -72,8 +72,9 @@ export default {
       dots(ctx, [[tx(st.t * dt), ty(clamp(st.ghost))]], { fill: color("teal"), r: 5, stroke: color("card") });
       dots(ctx, [[tx(st.t * dt), ty(clamp(st.x))]], { fill: color("warm"), r: 7, stroke: color("card") });
       const name = view.labels[st.student] || st.student;
-      const who = st.student === "history" ? `Student: ${name} (last ${scene.history || 50} steps)` : `Student: ${name}`;
       const narrow = view.width < NARROW;
+      const who = st.student === "history" && !narrow ? `Student: ${name} (last ${scene.history || 50} steps)`
+                                                      : `Student: ${name}`;
       label(ctx, `${who} · t = ${(st.t * dt).toFixed(1)} s`, L.track.x - (narrow ? 40 : 0),
         L.track.y - (narrow ? 26 : 8), { weight: 600 });
     }
@@ -86,13 +87,13 @@ export default {
     ctx.strokeRect(A.x + 0.5, A.y + 0.5, A.w - 1, A.h - 1);
     ctx.restore();
     polyline(ctx, [[A.x + 6, ay(0)], [A.x + A.w - 6, ay(0)]], { stroke: color("muted"), width: 1, dash: [3, 4] });
-    label(ctx, "wind", A.x + A.w / 2, A.y + 14, { align: "center", weight: 600 });
+    label(ctx, "Wind", A.x + A.w / 2, A.y + 14, { align: "center", weight: 600 });
     if (st) {
       const xTrue = A.x + A.w * 0.27, xEst = A.x + A.w * 0.73;
       arrow(ctx, xTrue, ay(0), ay(st.wind), color("teal"), 5);
       arrow(ctx, xEst, ay(0), ay(Math.max(-wmax, Math.min(wmax, st.estimate))), color("warm"), 5);
-      label(ctx, "true", xTrue, A.y + A.h + 14, { align: "center", fill: color("teal"), weight: 600 });
-      label(ctx, "guess", xEst, A.y + A.h + 14, { align: "center", fill: color("warm"), weight: 600 });
+      label(ctx, "True", xTrue, A.y + A.h + 14, { align: "center", fill: color("teal"), weight: 600 });
+      label(ctx, "Guess", xEst, A.y + A.h + 14, { align: "center", fill: color("warm"), weight: 600 });
       label(ctx, st.wind.toFixed(2), xTrue, A.y + A.h + 30, { align: "center", fill: color("muted") });
       label(ctx, st.estimate.toFixed(2), xEst, A.y + A.h + 30, { align: "center", fill: color("muted") });
     }
