@@ -185,7 +185,7 @@ def _wait_workers(url: str, n: int, timeout: float = 60) -> None:
 
 def class_baseline(args) -> None:
     """bench_class.py as it is: one process, SQLite, local grading — the same run's baseline."""
-    print(f"\n2a. Baseline, same run: bench_class.py, one process on SQLite, local grading")
+    print("\n2a. Baseline, same run: bench_class.py, one process on SQLite, local grading")
     cmd = [sys.executable, str(ROOT / "tests/bench/bench_class.py"), "--students",
            str(args.students), "--window", str(args.window)]
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True).stdout
