@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic_core import to_json
 
 PROTOCOL_VERSION = 1
 #: a client text frame over this many bytes closes the socket with 1009
@@ -183,6 +184,17 @@ class Frame(_Msg):
     state: dict[str, Any] | None = None
     changes: dict[str, Any] | None = None
     append: dict[str, list[Any]] | None = None
+
+
+def frame_text(step: int, state: dict[str, Any] | None = None, **delta: Any) -> str:
+    """``dump(Frame(step=..., state=... or changes/append=...))`` without building the model:
+    the same text (a test checks it) at a fraction of the cost — a frame leaves 6000 times a
+    second under a class."""
+    msg: dict[str, Any] = {"type": "frame", "step": step}
+    if state is not None:
+        msg["state"] = state
+    msg.update((k, v) for k, v in delta.items() if v is not None)
+    return to_json(msg).decode()
 
 
 def frame_delta(prev: dict[str, Any] | None, state: dict[str, Any]) -> dict[str, Any] | None:

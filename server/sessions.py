@@ -170,13 +170,14 @@ class SimSession:
             self.notify("on_phase", value)
 
     # ---- sending --------------------------------------------------------------------------
-    async def send(self, msg: P._Msg) -> None:
-        text = P.dump(msg)
+    async def send(self, msg: P._Msg | str) -> None:
+        text = msg if isinstance(msg, str) else P.dump(msg)
         async with self._send_lock:
             if self.ws.application_state == WebSocketState.CONNECTED:
                 try:
-                    await asyncio.wait_for(self.ws.send_text(text), self.send_timeout)
-                except asyncio.TimeoutError:
+                    async with asyncio.timeout(self.send_timeout):
+                        await self.ws.send_text(text)
+                except TimeoutError:
                     raise SlowClient(f"no message taken for {self.send_timeout:g} s") from None
 
     async def error(self, code: str, message: str) -> None:
@@ -188,14 +189,14 @@ class SimSession:
         assert self.sim is not None
         self.notify("on_frame", self.sim, self.step_no, state)
         if self.frames != "delta":
-            await self.send(P.Frame(step=self.step_no, state=state))
+            await self.send(P.frame_text(self.step_no, state))
             return
         delta = None if full else P.frame_delta(self._last_state, state)
         self._last_state = P.snapshot(state)
         if delta is None:
-            await self.send(P.Frame(step=self.step_no, state=state))
+            await self.send(P.frame_text(self.step_no, state))
         else:
-            await self.send(P.Frame(step=self.step_no, **delta))
+            await self.send(P.frame_text(self.step_no, **delta))
 
     def _progress_sender(self, command: str) -> Callable[..., None]:
         loop = asyncio.get_running_loop()

@@ -481,3 +481,13 @@ def test_runs_are_recorded_in_batches_off_the_way_to_the_first_frame(ws_client):
             break
         time.sleep(0.1)
     assert runs == {"counter": 3}
+
+
+@pytest.mark.parametrize("state, delta", [
+    ({"x": 0.25, "t": 3, "trail": [[1.5, 2e-07], [1e300, -0.0]], "none": None, "s": "é"}, {}),
+    (None, {"changes": {"x": 1e-05, "gone": None}, "append": {"trail": [[0, 1]]}}),
+    (None, {"changes": {}, "append": {}}),
+])
+def test_the_fast_frame_text_is_the_frame_models_text(state, delta):
+    assert P.frame_text(7, state, **delta) == P.dump(P.Frame(step=7, state=state, **delta))
+    P.server_adapter.validate_json(P.frame_text(7, state, **delta))

@@ -212,11 +212,14 @@ def main() -> None:
         app_code = ("import sys, uvicorn; from pathlib import Path; from server.app import create_app; "
                     "from server.settings import Settings; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
-                    "train_on_startup=False, start_grader=False)); "
+                    "train_on_startup=True, start_grader=False)); "
                     f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
                     "ws_max_size=1048576)")
         server = start([PY, "-c", app_code], port)
         try:
+            # as served: the models load at start-up (train_on_startup reads the warm cache);
+            # one visitor first, so the class meets a server that is up
+            asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}", 1, 0.5, args.fps, params))
             tokens = register(port, args.sessions) if args.class_at_once else None
             sim = asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}?frames={args.frames}",
                                       args.sessions, args.seconds, args.fps, params, tokens,
