@@ -93,8 +93,11 @@ class ResultWriter:
             try:
                 session.add_all([self.model(**row) for row in rows])
                 session.commit()
+            except BaseException:
+                session.rollback()       # nothing of this batch is kept
+                raise
             finally:
-                if sqlite:
+                if sqlite:               # the pooled connection goes back as it came
                     session.connection().exec_driver_sql(f"PRAGMA busy_timeout={int(before)}")
                     session.commit()
         self.commits += 1
