@@ -15,7 +15,7 @@ it burns and in which process. The phases:
   close + reap     SIGKILL, fds closed; the zygote reaps (child exit CPU from rusage)
   result JSON      LabResult → JSON (what is stored and what the HTTP reply carries)
   SQLite commit    one Submission row, synchronous=FULL (as served) and NORMAL (WAL)
-  HTTP             POST → 201 through the app in-process minus the grading (in-process runner)
+  HTTP             POST → 201 through uvicorn minus the grading (in-process runner)
 
 The machine is shared: figures are medians over --runs, and relative sizes matter most.
 """
@@ -170,38 +170,32 @@ def profile_storage(lab, runs: int) -> dict:
 
 
 def profile_http(lab, runs: int) -> dict:
-    from fastapi.testclient import TestClient
+    """POST → 201 against the real server (uvicorn in a subprocess, as served) whose runner
+    is in-process: what HTTP, auth, admission, the queue hand-off and storage add."""
+    import httpx
 
-    from server.app import create_app
-    from server.labs.service import LabService
-    from server.settings import Settings
-    from tests.labs.fake_runner import FakeRunner
+    sys.path.insert(0, str(ROOT / "tests" / "bench"))
+    from bench_grading import start_server
 
-    class InProc(FakeRunner):
-        def status(self):
-            return {"available": True}
-
-        def stop(self):
-            pass
-
+    out = {"post": [], "grading": []}
     with tempfile.TemporaryDirectory() as d:
-        app = create_app(Settings(data_dir=Path(d), train_on_startup=False, start_grader=False,
-                                  viser=False, instructor_token="bench"))
-        out = {"post": [], "grading": []}
-        with TestClient(app) as c:
-            app.state.grader = InProc()
-            app.state.lab_service = LabService(1_000_000, student_seconds=1e9)
-            token = c.post("/api/students", json={"name": "b"}).json()["token"]
-            h = {"Authorization": f"Bearer {token}"}
-            for i in range(runs + 3):
-                t = time.perf_counter()
-                r = c.post(f"/api/labs/{lab.id}/submissions", json={"code": REF_CODE[0]},
-                           headers=h)
-                dt = time.perf_counter() - t
-                assert r.status_code == 201, r.text
-                if i >= 3:
-                    out["post"].append(dt)
-                    out["grading"].append(r.json()["execution_time"])
+        proc, base = start_server("inproc", d)
+        try:
+            with httpx.Client(base_url=base, timeout=30) as c:
+                token = c.post("/api/students", json={"name": "b"}).json()["token"]
+                h = {"Authorization": f"Bearer {token}"}
+                for i in range(runs + 3):
+                    t = time.perf_counter()
+                    r = c.post(f"/api/labs/{lab.id}/submissions", json={"code": REF_CODE[0]},
+                               headers=h)
+                    dt = time.perf_counter() - t
+                    assert r.status_code == 201, r.text
+                    if i >= 3:
+                        out["post"].append(dt)
+                        out["grading"].append(r.json()["execution_time"])
+        finally:
+            proc.terminate()
+            proc.wait(10)
     return out
 
 
@@ -232,7 +226,7 @@ def main() -> None:
         ("result JSON", med(st["json"]), "parent"),
         ("SQLite commit, FULL", med(st["FULL"]), "parent (fsync)"),
         ("SQLite commit, NORMAL", med(st["NORMAL"]), "parent"),
-        ("HTTP + auth + admission", med(http_only), "parent (event loop)"),
+        ("HTTP, auth, queue, storage", med(http_only), "server (uvicorn, as served)"),
     ]
     print(f"\n  {'phase':34s} {'wall p50':>9s}   where")
     for name, ms, where in rows:
