@@ -169,8 +169,13 @@ def register(port: int, n: int) -> list[str]:
     return out
 
 
+#: as ``lecture serve`` sets them before numpy loads: one BLAS thread per process (threads
+#: spinning for tiny matrix products on a shared 2-core machine cost more than they give)
+SERVE_ENV = {v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
 def start(cmd: list[str], port: int, env: dict | None = None) -> subprocess.Popen:
-    proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, **(env or {})},
+    proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, **SERVE_ENV, **(env or {})},
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_port(port)
     return proc
