@@ -24,6 +24,7 @@ which method is driving. What emerges (``evaluate`` measures it):
 """
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 from dataclasses import dataclass, field
@@ -227,6 +228,31 @@ class BenchScene(StateModel):
     """methods that output position chunks (their plan is drawn)"""
 
 
+
+@functools.cache
+def _lane_scene() -> dict:
+    """The lane, the rock and the demonstrators' paths: the same for every session (driving the
+    demonstrations takes a noticeable fraction of a second, so it is done once per process)."""
+    w = bw.W0
+    xs = np.arange(0.0, w.length + 1e-9, 0.1)
+    c, d = bw.centre(xs), bw.fork(xs)
+    S, sides = bp.demonstrations()
+    paths = {}
+    for side, name in ((1.0, "left"), (-1.0, "right")):
+        P = S[sides == side][::2]
+        paths[name] = [[_r(px), _r(py)] for px, py, _ in P]
+    return {
+        "length": w.length,
+        "x": [_r(v, 2) for v in xs],
+        "centre": [_r(v) for v in c],
+        "left_edge": [_r(v) for v in c + w.half_width + d],
+        "right_edge": [_r(v) for v in c - w.half_width - d],
+        "rock": {"x": w.rock_x, "y": _r(bw.centre(w.rock_x)), "r": w.rock_r},
+        "expert_paths": paths,
+        "band_half_width": 0.12,
+        "methods": {m: METHOD_LABELS[m] for m in METHODS},
+    }
+
 class BenchSim(Sim):
     id = "bench"
     title = "The imitation bench"
@@ -265,27 +291,9 @@ class BenchSim(Sim):
         return self._scene
 
     def _build_scene(self) -> dict:
-        w = bw.W0
-        xs = np.arange(0.0, w.length + 1e-9, 0.1)
-        c, d = bw.centre(xs), bw.fork(xs)
-        S, sides = bp.demonstrations()
-        paths = {}
-        for side, name in ((1.0, "left"), (-1.0, "right")):
-            P = S[sides == side][::2]
-            paths[name] = [[_r(px), _r(py)] for px, py, _ in P]
-        return {
-            "length": w.length,
-            "x": [_r(v, 2) for v in xs],
-            "centre": [_r(v) for v in c],
-            "left_edge": [_r(v) for v in c + w.half_width + d],
-            "right_edge": [_r(v) for v in c - w.half_width - d],
-            "rock": {"x": w.rock_x, "y": _r(bw.centre(w.rock_x)), "r": w.rock_r},
-            "expert_paths": paths,
-            "band_half_width": 0.12,
-            "methods": {m: METHOD_LABELS[m] for m in METHODS},
-            "chunk_methods": [m for m in METHODS
-                              if self.models["methods"][m]["kind"] != "steer"],
-        }
+        return {**_lane_scene(),
+                "chunk_methods": [m for m in METHODS
+                                  if self.models["methods"][m]["kind"] != "steer"]}
 
     # ---- one live episode -----------------------------------------------------------------
     def _policy(self, method: str):
