@@ -24,11 +24,6 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
           response_schema_conformance]
 
 
-#: known departures, each to be fixed where it lives (and then removed from here):
-#: the roster's ``created_at`` comes out of SQLite without its UTC offset, which "date-time"
-#: (RFC 3339) requires
-KNOWN = {"GET /api/instructor/students": (response_schema_conformance,)}
-
 PUBLIC = ["/api/lecture", "/api/chapters", "/api/chapters/{chapter_id}", "/api/quizzes",
           "/api/sims", "/api/labs", "/api/labs/{lab_id}", "/healthz"]
 
@@ -71,13 +66,11 @@ def _check_every_operation(schema, token: str) -> None:
     for result in schema.get_all_operations():
         operation = result.ok()
 
-        checks = [c for c in CHECKS if c not in KNOWN.get(operation.label, ())]
-
         @given(case=operation.as_strategy())
         @settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
                   suppress_health_check=list(HealthCheck), phases=[Phase.explicit, Phase.generate])
         def check(case):
-            case.call_and_validate(headers={"Authorization": f"Bearer {token}"}, checks=checks)
+            case.call_and_validate(headers={"Authorization": f"Bearer {token}"}, checks=CHECKS)
 
         try:
             check()

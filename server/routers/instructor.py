@@ -4,12 +4,12 @@ analysis, submissions, regrade, the live panel and the gradebook CSV."""
 from __future__ import annotations
 
 import time
-from datetime import datetime
-from typing import Literal
+from datetime import datetime, timezone
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel
+from pydantic import AfterValidator, BaseModel
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
@@ -23,6 +23,15 @@ from ..instructor.regrade import Busy, Regrades
 from ..instructor.roster import RosterInvalid, import_roster, reissue
 from ..labs.registry import registry
 from .errors import errors
+
+
+def _as_utc(moment: datetime) -> datetime:
+    """Times are stored in UTC; SQLite hands them back without their offset."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=timezone.utc)
+
+
+#: a moment in time, always with its UTC offset in the JSON (RFC 3339 date-time)
+UTCTime = Annotated[datetime, AfterValidator(_as_utc)]
 
 router = APIRouter(prefix="/api/instructor", tags=["instructor"],
                    dependencies=[Depends(require_instructor)],
@@ -135,14 +144,14 @@ class QuizMark(BaseModel):
 class LabMark(BaseModel):
     submissions: int
     best: float
-    last_at: datetime | None
+    last_at: UTCTime | None
 
 
 class StudentProgress(BaseModel):
     id: str
     name: str
     email: str | None
-    created_at: datetime
+    created_at: UTCTime
     roster: bool
     """imported from a roster"""
     joined: bool
@@ -228,8 +237,8 @@ class SubmissionRow(BaseModel):
     status: str
     score: float
     max_score: float
-    created_at: datetime
-    regraded_at: datetime | None
+    created_at: UTCTime
+    regraded_at: UTCTime | None
     code: str
     message: str | None = None
     tests: list[TestFeedback]
@@ -285,8 +294,8 @@ class RegradeStatus(BaseModel):
     failed: int
     """submissions that could not be regraded (kept their old result)"""
     error: str | None
-    started_at: datetime
-    finished_at: datetime | None
+    started_at: UTCTime
+    finished_at: UTCTime | None
     changes: list[Change]
 
 
