@@ -197,6 +197,28 @@ def frame_text(step: int, state: dict[str, Any] | None = None, **delta: Any) -> 
     return to_json(msg).decode()
 
 
+_wire: dict[int, tuple[dict, dict]] = {}
+
+
+def wire_manifest(manifest: dict) -> dict:
+    """A manifest as ``SimManifest`` publishes it (defaults filled, None left out), worked
+    out once per manifest object (``manifest_with`` keeps one per sim)."""
+    held = _wire.get(id(manifest))
+    if held is None or held[0] is not manifest:
+        held = _wire[id(manifest)] = (manifest, SimManifest.model_validate(manifest).model_dump(
+            mode="json", exclude_none=True))
+    return held[1]
+
+
+def ready_text(sim: str, params: dict, schema: dict, commands: list[str], scene: dict,
+               manifest: dict) -> str:
+    """``dump(Ready(...))`` of a manifest already valid (``Sim.manifest()``), without
+    validating it again for every socket: the same text (a test checks it for every sim)."""
+    return to_json({"type": "ready", "protocol": PROTOCOL_VERSION, "sim": sim,
+                    "params": params, "schema": schema, "commands": commands, "scene": scene,
+                    "manifest": manifest}, exclude_none=True).decode()
+
+
 def frame_delta(prev: dict[str, Any] | None, state: dict[str, Any]) -> dict[str, Any] | None:
     """``{"changes": ..., "append": ...}`` that turn ``prev`` into ``state``, or None when only
     a full frame can (no previous state, or a key left). ``prev`` must be a copy (``snapshot``):

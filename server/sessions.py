@@ -256,9 +256,9 @@ class SimSession:
             self.sim.reset(None, seed=secrets.randbelow(2**32))
             self.notify("on_reset", self.sim)
             manifest = self.manifest()
-            await self.send(P.Ready(sim=self.sim_cls.id, params=dict(self.sim.p),
-                                    schema=manifest["params"], commands=self.command_names(),
-                                    scene=scene_of(self.sim), manifest=manifest))
+            wire = P.wire_manifest(manifest)
+            await self.send(P.ready_text(self.sim_cls.id, dict(self.sim.p), wire["params"],
+                                         self.command_names(), scene_of(self.sim), wire))
             while True:
                 raw = await self._receive()
                 if not await self._handle_raw(raw):

@@ -491,3 +491,18 @@ def test_runs_are_recorded_in_batches_off_the_way_to_the_first_frame(ws_client):
 def test_the_fast_frame_text_is_the_frame_models_text(state, delta):
     assert P.frame_text(7, state, **delta) == P.dump(P.Frame(step=7, state=state, **delta))
     P.server_adapter.validate_json(P.frame_text(7, state, **delta))
+
+
+@pytest.mark.parametrize("sim_id", ["counter", *__import__("sims").SIMS])
+def test_the_fast_ready_text_is_the_ready_models_text(make_sim, sim_id):
+    from helpers import CounterSim
+    from server.sessions import manifest_with
+    sim = CounterSim({}) if sim_id == "counter" else make_sim(sim_id)
+    sim.reset(None, 3)
+    m = manifest_with(type(sim), None)
+    args = (sim.id, dict(sim.p), m["params"], sim.command_names(), sim.scene(), m)
+    wire = P.wire_manifest(m)
+    fast = P.ready_text(args[0], args[1], wire["params"], *args[3:5], wire)
+    assert fast == P.dump(P.Ready(sim=args[0], params=args[1], schema=args[2], commands=args[3],
+                                  scene=args[4], manifest=args[5]))
+    P.server_adapter.validate_json(fast)
