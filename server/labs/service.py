@@ -261,17 +261,20 @@ class LabService:
     # ---- grading -----------------------------------------------------------------------
 
     def grade(self, lab: Lab, code: str, runner: Runner, student_id: str,
-              submission_id: str) -> LabResult:
-        """Grade; when the sandbox itself failed under it (the zygote killed or restarted
+              submission_id: str, seed: int | None = None) -> LabResult:
+        """Grade (hidden inputs drawn from ``seed``: store it, and a regrade sees the same
+        inputs); when the sandbox itself failed under it (the zygote killed or restarted
         mid-run: not the student's doing), retry once on the restarted grader. A second
         failure propagates (SandboxUnavailable: the router's 503, nothing stored)."""
         try:
-            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id)
+            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id,
+                         seed=seed)
         except SandboxUnavailable:
             if not _sandbox_back(runner):
                 raise
             log.warning("grader failed during submission %s; retrying it once", submission_id)
-            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id)
+            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id,
+                         seed=seed)
 
     def shutdown(self) -> None:
         with self._lock:

@@ -9,6 +9,7 @@ starter code. The grader, the lab service and the registry come in through ``Dep
 from __future__ import annotations
 
 import asyncio
+import secrets
 import threading
 import weakref
 from concurrent.futures import Future
@@ -176,13 +177,14 @@ def _grade_then_store(service: LabService, db, lab: Lab, code: str, grader, stud
     """Runs on a grading thread: grade, then hand the row to the writer (the thread goes on
     to the next submission while it commits). Returns the result and the commit's Future;
     code refused before running (status "rejected") is answered but not stored (None)."""
-    result = service.grade(lab, code, grader, student_id, submission_id)
+    seed = secrets.randbits(63)   # the hidden inputs' seed, kept so a regrade draws the same
+    result = service.grade(lab, code, grader, student_id, submission_id, seed=seed)
     if result.status == "rejected":
         return result, None
     stored = result_writer(db).store(
         id=result.id, lab_id=lab.id, student_id=student_id, code=code, status=result.status,
         score=result.score, max_score=result.max_score, result=result.model_dump(mode="json"),
-        created_at=result.created_at)
+        created_at=result.created_at, grading_seed=seed)
     return result, stored
 
 

@@ -68,14 +68,6 @@ def test_students_cannot_read_each_others_data(client, join):
     assert client.get("/api/submissions/nope", headers=bob["headers"]).status_code == 404
 
 
-@pytest.fixture(autouse=True)
-def fixed_inputs(monkeypatch):
-    """The hidden tests draw their inputs from a secret seed per grading; here it is one fixed
-    seed, so a regrade sees the inputs the first grading saw (as a stored seed gives)."""
-    from server.labs import driver
-    monkeypatch.setattr(driver.secrets, "randbits", lambda bits: 1234567)
-
-
 @pytest.fixture
 def cls(client, join):
     """Three students with known quiz attempts and submissions."""
@@ -295,3 +287,12 @@ def test_a_stored_seed_makes_every_regrade_draw_the_same_inputs(client, join, in
     assert second["changed"] == 0
     with client.app.state.db.session() as s:
         assert {i: s.get(Submission, i).score for i in ids} == after_first
+
+
+def test_each_submission_keeps_the_seed_of_its_hidden_inputs(client, cls):
+    """Hidden inputs are drawn per submission; the seed is stored with it, so a regrade with
+    unchanged tests gives every submission its old score (no spurious changes)."""
+    from server.db import Submission
+    with client.app.state.db.session() as s:
+        seeds = [row.grading_seed for row in s.query(Submission).all()]
+    assert len(seeds) == 4 and all(isinstance(x, int) for x in seeds) and len(set(seeds)) == 4
