@@ -59,16 +59,17 @@ class RunRecorder:
         await self.flush()
 
     async def flush(self) -> None:
-        """Write what is pending now (a failed batch is logged and kept for the next)."""
+        """Write what is pending now. A batch that fails is logged and dropped (run counts
+        are a tally: one lost second of them is better than a batch that can never land,
+        e.g. for a student removed meanwhile)."""
         batch, self.pending = self.pending, Counter()
         if not batch:
             return
         try:
             await run_in_threadpool(_record_runs, self.db_factory, batch)
         except Exception:
-            log.exception("recording %d students' runs failed; kept for the next batch",
+            log.exception("recording %d students' runs failed; those counts are dropped",
                           len(batch))
-            self.pending.update(batch)
 
 
 def run_recorder(state) -> RunRecorder:
