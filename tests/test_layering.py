@@ -56,13 +56,11 @@ def test_the_import_resolver_sees_relative_imports():
     assert "sims.base" in imports(ROOT / "sims" / "road.py")
 
 
-#: the simulation side of the tree: the sims, the session runner and the widgets
-SIM_SIDE = [*_files("sims"), *_files("static/js", ext="js"),
-            *[ROOT / "server" / f for f in ("sessions.py", "protocol.py", "runtime.py")],
-            ROOT / "server" / "routers" / "sims.py"]
+#: every module of the product: the server, the sims, the labs and the widgets
+MODULES = [*_files("server"), *_files("sims"), *_files("labs"), *_files("static/js", ext="js")]
 
 
-@pytest.mark.parametrize("path", SIM_SIDE, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_module_is_over_500_lines(path):
     lines = path.read_text(encoding="utf-8").count("\n")
     assert lines <= 500, f"{path.relative_to(ROOT)} has {lines} lines; split it along a seam"

@@ -44,6 +44,7 @@ Choices worth knowing:
 """
 
 from .limits import Limits
-from .sandbox import Elapsed, Grader, SandboxUnavailable, Session, StudentCodeError
+from .outcomes import Elapsed, StudentCodeError
+from .sandbox import Grader, SandboxUnavailable, Session
 
 __all__ = ["Elapsed", "Grader", "Limits", "SandboxUnavailable", "Session", "StudentCodeError"]

@@ -11,6 +11,7 @@ import dataclasses
 import itertools
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -159,6 +160,13 @@ class ZygoteClient:
                 os.rmdir(root)  # the zygote may have been killed before removing it
             except OSError:
                 pass
+
+
+def is_running(pidfd: int) -> bool:
+    """Whether the process behind ``pidfd`` has not exited (a pidfd polls readable on exit)."""
+    poller = select.poll()
+    poller.register(pidfd, select.POLLIN)
+    return not poller.poll(0)
 
 
 def kill_and_close(forked: Forked) -> None:

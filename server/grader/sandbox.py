@@ -10,21 +10,18 @@ from __future__ import annotations
 import collections
 import logging
 import os
-import select
 import signal
 import threading
 import time
-from typing import Any, NamedTuple
+from typing import Any
 
 from . import protocol, selftest
-from .control import Forked, SandboxUnavailable, ZygoteClient, kill_and_close
+from .control import Forked, SandboxUnavailable, ZygoteClient, is_running, kill_and_close
 from .limits import Limits
+from .outcomes import KINDS, Elapsed, StudentCodeError
 from .procview import proc_status
 
 log = logging.getLogger("server.grader")
-
-KINDS = ("syntax", "exception", "missing_function", "timeout", "memory", "output_too_large",
-         "crashed", "bad_output")
 
 # What a child reports about itself (the self-test adds facts about the zygote).
 CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "utsns", "fsroot", "uid", "userns", "caps", "rlimits",
@@ -35,28 +32,6 @@ CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "utsns", "fsroot", "
 # Landlock + seccomp still contain everything (Landlock alone already denies every file).
 REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock", "seccomp",
                    "zygote_single_thread")
-
-
-def _running(pidfd: int) -> bool:
-    """Whether the process behind ``pidfd`` has not exited (a pidfd polls readable on exit)."""
-    poller = select.poll()
-    poller.register(pidfd, select.POLLIN)
-    return not poller.poll(0)
-
-
-class StudentCodeError(Exception):
-    """The submission failed in a way the student should be told about."""
-
-    def __init__(self, kind: str, message: str):
-        assert kind in KINDS, kind
-        super().__init__(f"{kind}: {message}")
-        self.kind = kind
-        self.message = message
-
-
-class Elapsed(NamedTuple):
-    cpu: float
-    wall: float
 
 
 class Session:
@@ -474,7 +449,7 @@ class Grader:
             except IndexError:
                 ready = None
                 break
-            if owner is zygote and not ready[0].exit.event.is_set() and _running(ready[0].pidfd):
+            if owner is zygote and not ready[0].exit.event.is_set() and is_running(ready[0].pidfd):
                 break
             kill_and_close(ready[0])  # from a zygote that is gone, or died waiting (killed
             # from outside: its exit notice may not have come yet, its pidfd already says so)

@@ -8,7 +8,6 @@ agrees, and the probes that depend on it were refused.
 from __future__ import annotations
 
 import errno
-import os
 import time
 
 import numpy as np
