@@ -111,19 +111,28 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
                                         f"{list(P.FRAME_ENCODINGS)} (?frames=delta)")))
         await websocket.close(1008)
         return
-    student_id = None
-    if token:
-        student = await run_in_threadpool(_lookup, state.db, token)
-        student_id = student.id if student else None
+    #: read by the instructor's live panel: sim, student (or None), since (epoch s), running
+    entry = {"sim": sim_id, "student": None, "since": time.time(), "running": False}
+    # whose socket this is matters only for the live panel and the run counts: looked up
+    # beside the handshake, never before it (a class opening together waits on no database)
+    lookup = asyncio.ensure_future(run_in_threadpool(_lookup, state.db, token)) if token else None
+
+    def known(task: asyncio.Future) -> None:
+        if not task.cancelled() and task.exception() is None:
+            entry["student"] = task.result()
+        elif not task.cancelled():
+            log.warning("looking up a sim socket's student failed: %r", task.exception())
+    if lookup is not None:
+        lookup.add_done_callback(known)
 
     async def on_run() -> None:
-        if student_id is not None:
-            run_recorder(state).add(student_id, sim_id)
+        if lookup is not None:
+            await asyncio.wait({lookup})
+            if entry["student"] is not None:
+                run_recorder(state).add(entry["student"], sim_id)
 
     session = SimSession(websocket, cls, runtime.models, on_run=on_run,
                          server_commands=runtime.server_commands.get(sim_id), frames=frames)
-    #: read by the instructor's live panel: sim, student (or None), since (epoch s), running
-    entry = {"sim": sim_id, "student": student_id, "since": time.time(), "running": False}
     session.observers.append(_LiveEntry(entry))
     for factory in runtime.observer_factories.get(sim_id, ()):
         observer = factory(session)
@@ -134,8 +143,12 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
         await session.serve()
     finally:
         state.live_sessions.pop(id(session), None)
+        if lookup is not None and not lookup.done():
+            lookup.cancel()
 
 
-def _lookup(db, token: str):
+def _lookup(db, token: str) -> str | None:
+    """The id of the student a token belongs to, or None."""
     with db.session() as s:
-        return student_for_token(s, token)
+        student = student_for_token(s, token)
+        return student.id if student else None
