@@ -50,6 +50,12 @@ def _raise_open_files(wanted: int = OPEN_FILES) -> int:
     return soft
 
 
+#: how the sockets are served (the sessions benchmark serves the same way): frames are small
+#: JSON texts sent 30 times a second, for which per-message compression costs more CPU than
+#: the bytes it saves
+WEBSOCKET_OPTIONS: dict = {"ws_max_size": 1024 * 1024, "ws_per_message_deflate": False}
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -73,7 +79,7 @@ def _serve(args: argparse.Namespace) -> int:
     for name in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(name).addFilter(_RedactTokens())
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
-                ws_max_size=1024 * 1024, limit_concurrency=MAX_CONNECTIONS,
+                **WEBSOCKET_OPTIONS, limit_concurrency=MAX_CONNECTIONS,
                 timeout_keep_alive=KEEP_ALIVE_SECONDS, h11_max_incomplete_event_size=16 * 1024,
                 # X-Forwarded-For names the client only when a trusted proxy sent it
                 proxy_headers=settings.forwarded_allow_ips is not None,
@@ -98,7 +104,9 @@ def _grade_worker(args: argparse.Namespace) -> int:
     if args.dev_grader:
         logging.getLogger("lecture").warning(
             "!!! --dev-grader: student code may run WITHOUT the full sandbox. !!!")
-    return run(_database_url(args.database_url), threads=args.jobs, name=args.name,
+    url = _database_url(args.database_url)
+    assert url is not None  # argparse requires --database-url for grade-worker
+    return run(url, threads=args.jobs, name=args.name,
                dev_grader=args.dev_grader)
 
 

@@ -65,7 +65,9 @@ BARE_APP = textwrap.dedent('''
 
     if __name__ == "__main__":
         import uvicorn
-        uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[2]), log_level="warning")
+        from server.cli import WEBSOCKET_OPTIONS
+        uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[2]), log_level="warning",
+                    **WEBSOCKET_OPTIONS)
 ''')
 
 
@@ -218,8 +220,9 @@ def main() -> None:
                     "from server.settings import Settings; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
                     "train_on_startup=True, start_grader=False)); "
+                    "from server.cli import WEBSOCKET_OPTIONS; "
                     f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
-                    "ws_max_size=1048576)")
+                    "**WEBSOCKET_OPTIONS)")
         server = start([PY, "-c", app_code], port)
         try:
             # as served: the models load at start-up (train_on_startup reads the warm cache);
