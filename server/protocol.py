@@ -6,12 +6,12 @@ classes, and a test checks the front end's message names against them.
 """
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Final, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 from pydantic_core import to_json
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION: Final = 1
 #: a client text frame over this many bytes closes the socket with 1009
 MAX_MESSAGE_BYTES = 64 * 1024
 #: a client sending more than this many messages in one second is cut off (1008)

@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Awaitable, Callable
 
+from starlette.types import Message
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from sims.base import CommandError, ParamError, Sim
@@ -180,7 +181,7 @@ class SimSession:
                 except TimeoutError:
                     raise SlowClient(f"no message taken for {self.send_timeout:g} s") from None
 
-    async def error(self, code: str, message: str) -> None:
+    async def error(self, code: P.ErrorCode, message: str) -> None:
         await self.send(P.Error(code=code, message=message))
 
     async def send_frame(self, state: dict, full: bool = False) -> None:
@@ -220,7 +221,7 @@ class SimSession:
         if self._dropped is not None and not self._dropped.done():
             self._dropped.set_exception(reason)
 
-    async def _receive(self) -> dict:
+    async def _receive(self) -> Message:
         """The next ASGI receive event, or SlowClient once a task has dropped the session."""
         assert self._dropped is not None
         if self._dropped.done():
@@ -298,7 +299,7 @@ class SimSession:
                 pass
 
     # ---- receiving ------------------------------------------------------------------------
-    async def _handle_raw(self, raw: dict, loading: bool = False) -> bool:
+    async def _handle_raw(self, raw: Message, loading: bool = False) -> bool:
         """Handle one ASGI receive event; False when the session is over."""
         if raw["type"] == "websocket.disconnect":
             return False

@@ -123,7 +123,11 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
     sys.path_importer_cache.clear()
 
     def fail(kind: str, exc: BaseException | None = None, message: str | None = None) -> dict:
-        text = message if message is not None else _student_traceback(exc, msg_chars)
+        if message is None:
+            assert exc is not None  # every caller passes the exception or the message
+            text = _student_traceback(exc, msg_chars)
+        else:
+            text = message
         return {"ok": False, "kind": kind, "message": text[:msg_chars], "stdout": stdout.take(reply_stdout),
                 "cpu": time.process_time()}
 

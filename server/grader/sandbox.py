@@ -119,6 +119,8 @@ class Session:
         return Elapsed(round(self._cpu, 4), round(end - getattr(self, "_start", end), 4))
 
     def _read_cpu(self) -> float:
+        if self._forked is None:
+            return self._cpu
         try:
             with open(f"/proc/{self._forked.pid}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
@@ -169,6 +171,7 @@ class Session:
         self._send_bytes(protocol.dumps(msg))
 
     def _send_bytes(self, data: bytes) -> None:
+        assert self._forked is not None  # call() checked it; a dead session raised before
         try:
             protocol.write_frame(self._forked.req_w, data, self._deadline)
         except protocol.Timeout:
@@ -201,6 +204,7 @@ class Session:
         raise error
 
     def _read(self, value_cap: int) -> Any:
+        assert self._forked is not None  # only after a request went to the live child
         try:
             data = protocol.read_frame(self._forked.resp_r, value_cap + self._limits.frame_overhead,
                                        self._deadline)
@@ -246,13 +250,15 @@ class Session:
 
     def _classify_exit(self) -> StudentCodeError:
         """The result pipe closed: find out from the zygote how the child ended."""
-        slot = self._forked.exit
+        forked = self._forked
+        assert forked is not None  # only while the child's pipes are open
+        slot = forked.exit
         we_killed = False
         if not slot.event.wait(0.2):
             # alive but its pipe is closed (or the notice is slow): end it ourselves
             we_killed = True
             try:
-                signal.pidfd_send_signal(self._forked.pidfd, signal.SIGKILL)
+                signal.pidfd_send_signal(forked.pidfd, signal.SIGKILL)
             except OSError:
                 we_killed = False
             slot.event.wait(3.0)
@@ -456,7 +462,7 @@ class Grader:
         self._warm_wakeup.set()
         return ready
 
-    def _keep_warm(self, zygote) -> None:
+    def _keep_warm(self, zygote: ZygoteClient) -> None:
         while not self._warm_stop.is_set():
             if len(self._warm) < self.warm_children and zygote is self._zygote and zygote.alive():
                 try:

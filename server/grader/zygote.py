@@ -120,7 +120,8 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     try:
         while True:
             try:
-                ready, _, _ = select.select([ctrl, wake_r], [], [])
+                watched: list[socket.socket | int] = [ctrl, wake_r]
+                ready, _, _ = select.select(watched, [], [])
             except InterruptedError:
                 continue
             if wake_r in ready:

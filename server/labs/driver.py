@@ -17,7 +17,7 @@ from typing import Any, Protocol
 from server.grader import Limits, SandboxUnavailable, StudentCodeError
 from server.grader.protocol import safe_text
 from server.labs.harness import Context, Verdict, Wrong
-from server.labs.models import LabResult, TestResult
+from server.labs.models import LabResult, Status, TestResult
 from server.labs.registry import Lab
 
 log = logging.getLogger(__name__)
@@ -32,6 +32,8 @@ class Child(Protocol):
 
 class Runner(Protocol):
     def session(self, code: str) -> AbstractContextManager[Child]: ...
+
+    def status(self) -> dict[str, Any]: ...
 
 
 def limits_of(runner: object) -> Limits:
@@ -105,7 +107,7 @@ def _now() -> datetime:
     return datetime.now(timezone.utc)
 
 
-def _result(lab: Lab, submission_id: str, student_id: str, status: str, tests: list[TestResult],
+def _result(lab: Lab, submission_id: str, student_id: str, status: Status, tests: list[TestResult],
             started: float, outcome: dict | None = None, message: str | None = None) -> LabResult:
     # whatever a test quoted from the student's code is shown escaped: no terminal controls,
     # no bidi overrides, no zero-width characters

@@ -15,11 +15,11 @@ import math
 import zlib
 from dataclasses import dataclass, field
 from types import ModuleType
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Literal, Protocol
 
 import numpy as np
 
-Visibility = str  # Gradescope's: "visible" | "hidden" | "after_due_date" | "after_published"
+Visibility = Literal["visible", "hidden", "after_due_date", "after_published"]  # Gradescope's
 
 
 class Call(Protocol):
@@ -49,7 +49,7 @@ class Context:
     """the lab's reference solution (trusted; parent only)"""
     outcome: dict[str, Any] | None = None
     """data for the result panel's plot, set by whichever test produces it"""
-    cache: dict[str, Any] = field(default_factory=dict)
+    cache: dict[str | tuple[str, str], Any] = field(default_factory=dict)
     """results one test computes and a later one reuses (e.g. a whole DAgger run)"""
     seed: int = 0
     """this submission's server-side secret seed; hidden inputs come from :meth:`rng`"""

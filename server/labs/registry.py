@@ -92,7 +92,7 @@ class Registry:
     def load_all(self) -> None:
         """Import every lab's hidden tests and reference now (fail fast at start-up)."""
         for lab in self._labs.values():
-            lab.tests, lab.reference, lab.instructions, lab.starter_code
+            _ = lab.tests, lab.reference, lab.instructions, lab.starter_code  # each loads lazily
 
 
 _default: Registry | None = None

@@ -91,7 +91,9 @@ class QueueGrading:
 
     def _queued(self) -> int:
         with self.db.session() as s:
-            return s.scalar(select(func.count()).where(GradeJob.state == QUEUED))
+            queued = s.scalar(select(func.count()).where(GradeJob.state == QUEUED))
+            assert queued is not None  # COUNT(*) always returns one row
+            return queued
 
     def _enqueue(self, lab_id: str, code: str, student_id: str, address: str) -> tuple[int, str]:
         if not self._cached("workers", lambda: live_nodes(self.db, "worker")):

@@ -103,7 +103,7 @@ def finish(db: Database, job: GradeJob, worker: str, result: dict[str, Any], *,
 
 
 def _store(s: Session, job: GradeJob, result: dict[str, Any], seed: int | None) -> None:
-    status = result.get("status")
+    status: str = result["status"]  # a LabResult's dump: status is required
     if job.kind == "regrade":
         sub = s.get(Submission, job.submission_id)
         if sub is not None:

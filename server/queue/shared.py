@@ -17,9 +17,9 @@ import socket
 import threading
 import time
 from datetime import timedelta
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import delete, select, text, update
+from sqlalchemy import CursorResult, delete, select, text, update
 from sqlalchemy.exc import IntegrityError
 
 from ..db import Database, utcnow
@@ -48,8 +48,10 @@ def beat_node(db: Database, node: str, kind: str) -> None:
     now = time.time()
     with db.session() as s:
         no_fsync(s)
-        if not s.execute(update(ServerNode).where(ServerNode.node == node)
-                         .values(seen_at=now, kind=kind)).rowcount:
+        # an UPDATE's result is a CursorResult; Session.execute's stub says only Result
+        updated = cast(CursorResult, s.execute(update(ServerNode).where(ServerNode.node == node)
+                                               .values(seen_at=now, kind=kind)))
+        if not updated.rowcount:
             s.add(ServerNode(node=node, kind=kind, seen_at=now, started_at=now))
         try:
             s.commit()
@@ -87,7 +89,9 @@ def shared_value(db: Database, key: str, make) -> tuple[str, bool]:
         except IntegrityError:
             s.rollback()
     with db.session() as s:
-        return s.get(SharedValue, key).value, False
+        stored = s.get(SharedValue, key)
+        assert stored is not None  # the IntegrityError says another process stored it
+        return stored.value, False
 
 
 # ---- rate limits -------------------------------------------------------------------------------

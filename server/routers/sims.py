@@ -2,6 +2,7 @@ import asyncio
 import logging
 import time
 from collections import Counter
+from typing import TypedDict, cast
 
 from fastapi import APIRouter, Request, WebSocket
 from starlette.concurrency import run_in_threadpool
@@ -80,10 +81,19 @@ def run_recorder(state) -> RunRecorder:
     return recorder
 
 
+class LiveEntry(TypedDict):
+    """One open sim socket, as the instructor's live panel reads it."""
+    sim: str
+    student: str | None
+    since: float
+    """epoch seconds"""
+    running: bool
+
+
 class _LiveEntry:
     """Keeps a session's ``app.state.live_sessions`` entry current."""
 
-    def __init__(self, entry: dict):
+    def __init__(self, entry: LiveEntry):
         self.entry = entry
 
     def on_phase(self, phase: Phase) -> None:
@@ -112,7 +122,7 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
         await websocket.close(1008)
         return
     #: read by the instructor's live panel: sim, student (or None), since (epoch s), running
-    entry = {"sim": sim_id, "student": None, "since": time.time(), "running": False}
+    entry: LiveEntry = {"sim": sim_id, "student": None, "since": time.time(), "running": False}
     # whose socket this is matters only for the live panel and the run counts: looked up
     # beside the handshake, never before it (a class opening together waits on no database)
     lookup = asyncio.ensure_future(run_in_threadpool(_lookup, state.db, token)) if token else None
@@ -132,7 +142,8 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
                 run_recorder(state).add(entry["student"], sim_id)
 
     session = SimSession(websocket, cls, runtime.models, on_run=on_run,
-                         server_commands=runtime.server_commands.get(sim_id), frames=frames)
+                         server_commands=runtime.server_commands.get(sim_id),
+                         frames=cast(P.FrameEncoding, frames))  # checked against FRAME_ENCODINGS above
     session.observers.append(_LiveEntry(entry))
     for factory in runtime.observer_factories.get(sim_id, ()):
         observer = factory(session)
