@@ -7,6 +7,7 @@ import ast
 import importlib
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 from .base import Sim
 
@@ -21,12 +22,13 @@ def _declared(path: Path) -> list[tuple[int, str, str]]:
         if not (isinstance(node, ast.ClassDef)
                 and any(isinstance(b, ast.Name) and b.id == "Sim" for b in node.bases)):
             continue
-        attrs = {}
+        attrs: dict[str, Any] = {}
         for stmt in node.body:
             targets = stmt.targets if isinstance(stmt, ast.Assign) else \
                 [stmt.target] if isinstance(stmt, ast.AnnAssign) else []
-            if isinstance(getattr(stmt, "value", None), ast.Constant):
-                attrs.update({t.id: stmt.value.value for t in targets if isinstance(t, ast.Name)})
+            value = getattr(stmt, "value", None)
+            if isinstance(value, ast.Constant):
+                attrs.update({t.id: value.value for t in targets if isinstance(t, ast.Name)})
         if isinstance(attrs.get("id"), str) and isinstance(attrs.get("chapter"), int):
             out.append((attrs["chapter"], attrs["id"], node.name))
     return out

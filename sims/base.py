@@ -185,7 +185,7 @@ class Sim(ABC):
         self.on_params(changes)
         return changes
 
-    def on_params(self, changes: dict[str, Any]) -> None:
+    def on_params(self, changes: dict[str, Any]) -> None:  # noqa: B027 - optional hook, no-op by default
         """Hook after ``set_params`` (e.g. switch the driving policy where the car is)."""
 
     @abstractmethod

@@ -282,7 +282,7 @@ class BenchSim(Sim):
 
     def __init__(self, models: Any):
         super().__init__(models)
-        self._scene = None
+        self._scene: dict | None = None
 
     # ---- the static scene ----------------------------------------------------------------
     def scene(self) -> dict:

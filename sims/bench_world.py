@@ -55,7 +55,7 @@ def _winding(x):
     return 0.6 * np.sin(2 * np.pi * x / 8.0) + 0.2 * np.sin(2 * np.pi * x / 5.0 + 1.0)
 
 
-def _envelope(x, w: World = None):
+def _envelope(x, w: World | None = None):
     """1 on the winding stretches, 0 on the straight stretch around the fork."""
     w = w or W0
     a, b = w.rock_x - w.fork_in[0] - 2.0, w.rock_x - w.fork_in[0] - 0.3

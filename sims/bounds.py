@@ -17,6 +17,7 @@ cost of both policies grows on screen next to the theory.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -185,7 +186,7 @@ class BoundsSim(Sim):
                  max_horizon: int = 200, episodes: int = 1000, seed: int = 0,
                  task: str = "evaluate", **_) -> dict:
         hs = horizons(max_horizon)
-        out = {"epsilon": epsilon, "max_horizon": max_horizon, "episodes": episodes,
+        out: dict[str, Any] = {"epsilon": epsilon, "max_horizon": max_horizon, "episodes": episodes,
                "horizons": [], "bc_cost": [], "dagger_cost": [], "bc_se": [], "dagger_se": []}
         for j, h in enumerate(hs):
             for i, (name, policy) in enumerate(self.policies.items()):

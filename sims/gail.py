@@ -15,7 +15,7 @@ distributions agree, not merely their means.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -126,7 +126,7 @@ class GailSim(Sim):
     id = "gail"
     title = "GAIL: the discriminator and the adversarial loop"
     chapter = 5
-    params: dict[str, Param] = {}
+    params: ClassVar[dict[str, Param]] = {}
     commands = {
         "train_d": Command("Train D", help="fit the discriminator to expert vs policy pairs",
                            args=TrainDArgs, returns_state=True),
@@ -160,8 +160,8 @@ class GailSim(Sim):
     def start(self, seed: int) -> None:
         cfg = self.cfg
         self.rng = np.random.default_rng(seed)
-        mid = [np.mean(cfg.s_range), np.mean(cfg.a_range)]
-        half = [np.ptp(cfg.s_range) / 2, np.ptp(cfg.a_range) / 2]
+        mid = (float(np.mean(cfg.s_range)), float(np.mean(cfg.a_range)))
+        half = (float(np.ptp(cfg.s_range)) / 2, float(np.ptp(cfg.a_range)) / 2)
         self.D = Discriminator(cfg.d_hidden, cfg.d_lr, seed=seed % (2**31), scale=half, shift=mid)
         self.policy = GaussianPolicy(*cfg.policy_init, lr=cfg.policy_lr)
         self.round = 0
@@ -252,7 +252,7 @@ class GailSim(Sim):
         return {
             "accuracy_history": acc,
             "initial_accuracy": acc[0],
-            "final_accuracy": r4(np.mean(acc[-tail:])),
+            "final_accuracy": r4(float(np.mean(acc[-tail:]))),
             "distance_history": dist,
             "initial_distance": dist[0],
             "final_distance": r4(final_distance),

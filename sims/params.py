@@ -128,7 +128,7 @@ def args_model(model_name: str, schema: dict[str, Param]) -> type:
 
     from pydantic import BeforeValidator, ConfigDict, WithJsonSchema, create_model
 
-    fields = {name: (Annotated[Any, BeforeValidator(partial(_checked, name, p)),
+    fields: dict[str, Any] = {name: (Annotated[Any, BeforeValidator(partial(_checked, name, p)),
                                WithJsonSchema(p.json_schema())], p.default)
               for name, p in schema.items()}
     return create_model(model_name, __config__=ConfigDict(extra="forbid"), **fields)

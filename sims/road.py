@@ -163,7 +163,9 @@ def observation_grid() -> tuple[np.ndarray, ...]:
 
 
 #: the expert on every observation (it saturates inside the sensors' range, so this is exact)
-EXPERT_TABLE_ARRAY = expert_action(*observation_grid()[:3])
+_grid = observation_grid()
+EXPERT_TABLE_ARRAY = expert_action(_grid[0], _grid[1], _grid[2])
+del _grid
 EXPERT_TABLE = EXPERT_TABLE_ARRAY.tolist()
 
 
@@ -195,7 +197,7 @@ def rollout(policy, epsilon, episodes: int, horizon: int, rng: np.random.Generat
     Psi = np.zeros(n, np.int64)
     s = np.broadcast_to(np.asarray(s0, np.int64), (n,)).copy()
     alive = np.ones(n, bool)
-    out = {k: np.zeros(n, np.int64) for k in ("cost", "off_road", "slips", "steps")}
+    out: dict[str, np.ndarray] = {k: np.zeros(n, np.int64) for k in ("cost", "off_road", "slips", "steps")}
     crash_step = np.full(n, -1, np.int64)
     visited = []
     for _ in range(horizon):

@@ -31,6 +31,7 @@ executes.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -372,7 +373,8 @@ class RockSim(Sim):
     def __init__(self, models: dict):
         super().__init__(models)
         self.cfg = CFG
-        self.policies = {"mean": MeanPolicy(models["mean"]),
+        self.policies: dict[str, Callable[[np.ndarray, np.random.Generator], np.ndarray]] = {
+            "mean": MeanPolicy(models["mean"]),
                          "multimodal": MixturePolicy(models["multimodal"])}
 
     def scene(self) -> dict:

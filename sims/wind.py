@@ -467,7 +467,7 @@ class WindSim(Sim):
         for i, (name, policy) in enumerate(runs.items()):
             out[name] = run_episodes(policy, winds, noise, cfg)
             progress("evaluate", i + 1, len(runs))
-        (te, _), (he, hw), (me, mw), (be, _) = (out[k] for k in runs)
+        (te, _tw), (he, hw), (me, mw), (be, _bw) = (out[k] for k in runs)
         return {
             "teacher_error": r4(te.mean()),
             "student_error_early": r4(he[:, early].mean()),

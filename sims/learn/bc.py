@@ -6,7 +6,7 @@ whose natural test metric is the 0–1 imitation loss of Ross & Bagnell.
 """
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from torch import nn
@@ -14,7 +14,7 @@ from torch import nn
 from .nets import FitConfig, NumpyMLP, fit, mlp
 
 #: fit_fn(states (N, ...), labels (N, ...), warm_start policy or None) → policy
-FitFn = Callable[[np.ndarray, np.ndarray, object], object]
+FitFn = Callable[[np.ndarray, np.ndarray, Any], Any]  # any policy type
 
 
 def bc(states: np.ndarray, labels: np.ndarray, fit_fn: FitFn):

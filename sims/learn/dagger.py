@@ -21,7 +21,7 @@ expert's own states; in later rounds the collector executes the learner with pro
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -82,10 +82,10 @@ class DaggerRound:
     extra: dict = field(default_factory=dict)
 
 
-def dagger_loop(collect_round: Callable[[object, float, int], object],
-                refit: Callable[[object, object, int], object], rounds: int,
+def dagger_loop(collect_round: Callable[[Any, float, int], Any],
+                refit: Callable[[Any, Any, int], Any], rounds: int,
                 beta_fn: Callable[[int], float],
-                on_round: Callable[[int, object, float, object], None] | None = None):
+                on_round: Callable[[int, Any, float, Any], None] | None = None):
     """The DAgger loop: round 0 collects with the expert alone (β = 1, no learner yet), round
     i ≥ 1 with β_i and the current learner; after each collection ``refit(new, learner, i)``
     aggregates the new data and refits. ``collect_round(learner | None, β, i) → new data``;
@@ -104,7 +104,7 @@ def dagger(rollout_fn: RolloutFn, expert_fn: Policy, fit_fn: FitFn, rounds: int,
            demos: tuple[np.ndarray, np.ndarray] | None = None,
            beta_fn: Callable[[int], float] = beta,
            rng: np.random.Generator | None = None,
-           on_round: Callable[[int, object, DaggerRound], None] | None = None):
+           on_round: Callable[[int, Any, DaggerRound], None] | None = None):
     """Run DAgger for ``rounds`` rounds after round 0; return (final policy, [DaggerRound]).
 
     Round 0 fits BC on ``demos`` (the expert's clean demonstrations) or, if none are given,
@@ -128,6 +128,7 @@ def dagger(rollout_fn: RolloutFn, expert_fn: Policy, fit_fn: FitFn, rounds: int,
         return bc(*data, fit_fn) if policy is None else fit_fn(*data, policy)
 
     def record(i: int, policy, b: float, new) -> None:
+        assert data is not None  # refit aggregated this round's data first
         history.append(DaggerRound(i, b, len(new[0]), len(data[0])))
         if on_round:
             on_round(i, policy, history[-1])

@@ -57,8 +57,10 @@ def train_mdn(X: np.ndarray, Y: np.ndarray, cfg: MDNConfig = MDNConfig()) -> dic
     model = mlp(X.shape[1], K + 2 * K * d, cfg.hidden, cfg.layers, cfg.seed)
     with torch.no_grad():   # spread the initial means so the modes start apart, and start
         # narrow-ish (σ ≈ 0.1): wide initial Gaussians let the NLL settle on one broad blob
-        model[-1].bias[K:K + K * d].copy_(torch.linspace(-0.5, 0.5, K).repeat_interleave(d))
-        model[-1].bias[K + K * d:].fill_(math.log(math.expm1(0.1)))
+        head = model[-1]
+        assert isinstance(head, nn.Linear)  # mlp ends in its linear head
+        head.bias[K:K + K * d].copy_(torch.linspace(-0.5, 0.5, K).repeat_interleave(d))
+        head.bias[K + K * d:].fill_(math.log(math.expm1(0.1)))
     Xt = torch.as_tensor(X, dtype=torch.float32)
     Yt = torch.as_tensor(Y, dtype=torch.float32)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
