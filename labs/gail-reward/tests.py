@@ -293,7 +293,7 @@ def play(call, ctx: Context) -> dict:
             "distance": [float(np.hypot(k - EXPERT_GAIN, c))]}
     game = {"hist": hist, "problem": None, "start": hist["distance"][0]}
     ctx.cache["game"] = game
-    for r in range(ROUNDS):
+    for _r in range(ROUNDS):
         xp, ap, lengths = episodes(rng, EPISODES, k, c, POLICY_NOISE)
         zp = features(xp, ap)
         ze = expert_z[rng.choice(len(expert_z), len(zp))]

@@ -27,7 +27,6 @@ import random
 import json
 import os
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile

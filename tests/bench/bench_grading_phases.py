@@ -46,7 +46,6 @@ def proc_cpu(pid: int) -> float:
 
 def profile_sandbox(lab, runs: int) -> dict:
     from server.grader import Grader
-    from server.grader.control import kill_and_close
     from server.labs import driver
 
     grader = Grader(warm_children=0)

@@ -186,10 +186,10 @@ class Cluster:
         raise AssertionError(f"{name} did not answer {url} within {timeout} s")
 
     def stop(self) -> None:
-        for name, proc in list(self.procs.items()):
+        for _name, proc in list(self.procs.items()):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
-        for name, proc in list(self.procs.items()):
+        for _name, proc in list(self.procs.items()):
             try:
                 proc.wait(15)
             except subprocess.TimeoutExpired:
