@@ -1,8 +1,19 @@
-"""The trusted parent's view of a child from outside, through /proc (never what it says)."""
+"""The layers a child must have, and the trusted parent's view of a child from outside,
+through /proc (never what it says)."""
 
 from __future__ import annotations
 
 import os
+
+# What a child reports about itself (the self-test adds facts about the zygote).
+CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "utsns", "fsroot", "uid", "userns", "caps", "rlimits",
+                "pdeathsig", "dumpable", "no_new_privs", "landlock", "seccomp")
+
+# Without these the grader refuses to run student code (unless dev_mode). The namespaces and
+# the empty root are defence in depth: a container may forbid them, and uid + rlimits +
+# Landlock + seccomp still contain everything (Landlock alone already denies every file).
+REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock", "seccomp",
+                   "zygote_single_thread")
 
 
 def proc_status(pid: int) -> dict[str, str]:

@@ -19,19 +19,13 @@ from . import protocol, selftest
 from .control import Forked, SandboxUnavailable, ZygoteClient, is_running, kill_and_close
 from .limits import Limits
 from .outcomes import KINDS, Elapsed, StudentCodeError
-from .procview import proc_status
+from .procview import CHILD_LAYERS, REQUIRED_LAYERS, proc_status
 
 log = logging.getLogger("server.grader")
 
-# What a child reports about itself (the self-test adds facts about the zygote).
-CHILD_LAYERS = ("fds", "setsid", "netns", "mntns", "ipcns", "utsns", "fsroot", "uid", "userns", "caps", "rlimits",
-                "pdeathsig", "dumpable", "no_new_privs", "landlock", "seccomp")
-
-# Without these the grader refuses to run student code (unless dev_mode). The namespaces and
-# the empty root are defence in depth: a container may forbid them, and uid + rlimits +
-# Landlock + seccomp still contain everything (Landlock alone already denies every file).
-REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock", "seccomp",
-                   "zygote_single_thread")
+#: how long the zygote's notice of a child's end may take (its reaper thread competes for the
+#: CPU on a busy machine; without the notice the end cannot be classified as a timeout)
+NOTICE_SECONDS = 10.0
 
 
 class Session:
@@ -261,7 +255,7 @@ class Session:
                 signal.pidfd_send_signal(forked.pidfd, signal.SIGKILL)
             except OSError:
                 we_killed = False
-            slot.event.wait(3.0)
+            slot.event.wait(NOTICE_SECONDS)
         status, cpu = slot.status, slot.cpu or 0.0
         self._cpu = max(self._cpu, cpu)
         limit = self._limits.cpu_seconds

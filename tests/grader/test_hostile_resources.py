@@ -74,7 +74,7 @@ def test_cpu_rlimit_kills_even_with_sigxcpu_ignored():
                 while True:
                     pass
         """))
-        assert e.kind == "timeout" and "CPU" in e.message
+        assert e.kind == "timeout" and "CPU" in e.message, (e.kind, e.message)
     finally:
         g.stop()
 
