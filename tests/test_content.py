@@ -34,7 +34,8 @@ SEED_NAME = "lecture-6-imitation-learning-part-2.txt"
 SEED_CANDIDATES = [
     Path(os.environ["LECTURE_SEED"]) if os.environ.get("LECTURE_SEED") else None,
     ROOT / "seed" / SEED_NAME,
-    ROOT.parent / "shared" / "seed" / SEED_NAME,  # where CI and the dev machines keep it
+    # the course's shared folder sits beside the checkout (or beside a folder holding it)
+    *(folder / "shared" / "seed" / SEED_NAME for folder in ROOT.parents),
 ]
 RUN = 12  # no run of this many consecutive words may be shared with the seed
 
