@@ -92,8 +92,8 @@ class Student:
 
     def sim(self, sim_id: str = "road"):
         ws = connect(f"{self.cluster.ws_url}/ws/sims/{sim_id}?token={self.token}",
-                     ssl=no_verify(), open_timeout=30)
-        while json.loads(ws.recv(30))["type"] != "ready":
+                     ssl=no_verify(), open_timeout=90)   # a whole class connects at once
+        while json.loads(ws.recv(60))["type"] != "ready":
             pass
         ws.send(json.dumps({"type": "reset", "seed": self.i}))
         assert json.loads(ws.recv(30))["type"] == "frame"
