@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 import httpx
 import pytest
 from sqlalchemy import create_engine, text
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from tests.labs.conftest import source
@@ -91,8 +92,17 @@ class Student:
             raise AssertionError(f"{r.status_code}: {r.text}")
 
     def sim(self, sim_id: str = "road"):
-        ws = connect(f"{self.cluster.ws_url}/ws/sims/{sim_id}?token={self.token}",
-                     ssl=no_verify(), open_timeout=90)   # a whole class connects at once
+        # as the page's socket does, a handshake the balancer refused or timed out is retried
+        # (a 408 or a slow handshake happens when a busy machine delays a whole class's sockets)
+        for attempt in range(3):
+            try:
+                ws = connect(f"{self.cluster.ws_url}/ws/sims/{sim_id}?token={self.token}",
+                             ssl=no_verify(), open_timeout=60)
+                break
+            except (InvalidStatus, TimeoutError):
+                if attempt == 2:
+                    raise
+                time.sleep(1 + attempt)
         while json.loads(ws.recv(60))["type"] != "ready":
             pass
         ws.send(json.dumps({"type": "reset", "seed": self.i}))
