@@ -59,8 +59,9 @@ def live_server(tmp_path_factory):
 
 # module scope: Playwright's sync API allows one instance at a time, so a test module that
 # starts its own must not overlap with this one
-@pytest.fixture(scope="module")
-def browser():
+def launch_chromium(args: list[str]):
+    """Debian's Chromium under Playwright with ``args``, closed when the generator ends; skips
+    (fails under CI) when either is missing. For module-scoped fixtures: ``yield from``."""
     if not CHROMIUM.exists() and not shutil.which("chromium"):
         _unavailable(f"Chromium is not installed at {CHROMIUM} (apt-get install chromium)")
     try:
@@ -69,9 +70,14 @@ def browser():
         _unavailable("playwright is not installed (pip install playwright)")
     executable = str(CHROMIUM) if CHROMIUM.exists() else shutil.which("chromium")
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+        b = p.chromium.launch(executable_path=executable, args=args)
         yield b
         b.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    yield from launch_chromium(CHROMIUM_ARGS)
 
 
 @pytest.fixture

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import asyncio
 import os
-import shutil
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.browser.conftest import CHROMIUM, _unavailable
+from tests.browser.conftest import launch_chromium
 from tests.viser.conftest import SimClient
 
 pytestmark = pytest.mark.browser
@@ -27,17 +26,7 @@ TEAL, WARM, RED = (14, 138, 134), (226, 121, 47), (210, 66, 79)
 
 @pytest.fixture(scope="module")
 def chromium():
-    if not CHROMIUM.exists() and not shutil.which("chromium"):
-        _unavailable(f"Chromium is not installed at {CHROMIUM} (apt-get install chromium)")
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        _unavailable("playwright is not installed (pip install playwright)")
-    executable = str(CHROMIUM) if CHROMIUM.exists() else shutil.which("chromium")
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=executable, args=WEBGL_ARGS)
-        yield browser
-        browser.close()
+    yield from launch_chromium(WEBGL_ARGS)
 
 
 @pytest.fixture
