@@ -66,44 +66,38 @@ def _openapi_url(request: Request) -> str:
     return escape(request.scope.get("root_path", "") + (request.app.openapi_url or "/openapi.json"))
 
 
-@router.get("/docs", response_class=HTMLResponse)
-def swagger_ui(request: Request) -> HTMLResponse:
+def _page(request: Request, viewer: str, head: str, body: str) -> HTMLResponse:
+    """A documentation page: the app's title, its favicon, and the viewer's own tags (paths
+    in them start with ``{root}``, replaced by the app's root path)."""
     root = escape(request.scope.get("root_path", ""))
     return HTMLResponse(f"""<!doctype html>
 <html lang="en">
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
-<title>{_title(request)} — API (Swagger UI)</title>
+<title>{_title(request)} — API ({viewer})</title>
 <link rel="icon" href="{root}{ASSETS_URL}/favicon.png">
-<link rel="stylesheet" href="{root}{ASSETS_URL}/swagger-ui.css">
-</head>
+{head.replace("{root}", root)}</head>
 <body>
-<div id="swagger-ui" data-openapi="{_openapi_url(request)}"></div>
-<script src="{root}{ASSETS_URL}/swagger-ui-bundle.js"></script>
-<script src="{root}{ASSETS_URL}/swagger-init.js"></script>
-</body>
+{body.replace("{root}", root)}</body>
 </html>
 """)
+
+
+@router.get("/docs", response_class=HTMLResponse)
+def swagger_ui(request: Request) -> HTMLResponse:
+    return _page(request, "Swagger UI",
+                 f'<link rel="stylesheet" href="{{root}}{ASSETS_URL}/swagger-ui.css">\n',
+                 f'<div id="swagger-ui" data-openapi="{_openapi_url(request)}"></div>\n'
+                 f'<script src="{{root}}{ASSETS_URL}/swagger-ui-bundle.js"></script>\n'
+                 f'<script src="{{root}}{ASSETS_URL}/swagger-init.js"></script>\n')
 
 
 @router.get("/redoc", response_class=HTMLResponse)
 def redoc(request: Request) -> HTMLResponse:
-    root = escape(request.scope.get("root_path", ""))
-    return HTMLResponse(f"""<!doctype html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<title>{_title(request)} — API (ReDoc)</title>
-<link rel="icon" href="{root}{ASSETS_URL}/favicon.png">
-</head>
-<body>
-<redoc spec-url="{_openapi_url(request)}"></redoc>
-<script src="{root}{ASSETS_URL}/redoc.standalone.js"></script>
-</body>
-</html>
-""")
+    return _page(request, "ReDoc", "",
+                 f'<redoc spec-url="{_openapi_url(request)}"></redoc>\n'
+                 f'<script src="{{root}}{ASSETS_URL}/redoc.standalone.js"></script>\n')
 
 
 @router.get(ASSETS_URL + "/swagger-init.js")
