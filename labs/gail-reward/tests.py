@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from server.grader import StudentCodeError
 from server.labs.harness import Context, Suite, Verdict, Wrong, as_array, describe, fmt
 
 TITLE = "GAIL's discriminator and reward"
@@ -329,8 +330,33 @@ def play(call, ctx: Context) -> dict:
         hist["distance"].append(float(np.hypot(k - EXPERT_GAIN, c)))
     ctx.outcome = {"kind": "gail", "rounds": list(range(1, len(hist["reward"]) + 1)),
                    "horizon": HORIZON,
-                   **{key: [round(v, 4) for v in vals] for key, vals in hist.items()}}
+                   **{key: [round(v, 4) for v in vals] for key, vals in hist.items()},
+                   "curve": reward_curve(call, ctx)}
     return game
+
+
+#: where the result panel draws the student's reward beside GAIL's: all of [0, 1], denser
+#: towards D = 1 (where an unclipped −log(1 − D) runs off to infinity) and D = 1 itself
+CURVE_D = np.r_[np.linspace(0.0, 0.98, 50), 0.995, 0.9999, 1.0]
+
+
+def reward_curve(call, ctx: Context) -> dict | None:
+    """The student's ``reward`` over ``CURVE_D`` beside the reference's, for the plot: finite
+    values as numbers, the rest as ``None`` with a mark saying what they were (+∞, −∞, NaN).
+    None when the reward cannot be drawn (wrong shape, or the student's code failed)."""
+    try:
+        with np.errstate(all="ignore"):
+            got = as_array(call("reward", CURVE_D.copy()), "reward").reshape(-1).astype(float)
+    except (Wrong, StudentCodeError, TypeError, ValueError):
+        return None
+    if got.shape != CURVE_D.shape:
+        return None
+    marks = [{"D": round(float(d), 4), "value": "NaN" if np.isnan(v) else ("+∞" if v > 0 else "−∞")}
+             for d, v in zip(CURVE_D, got) if not np.isfinite(v)]
+    return {"D": [round(float(d), 4) for d in CURVE_D],
+            "yours": [round(float(v), 4) if np.isfinite(v) else None for v in got],
+            "reference": [round(float(v), 4) for v in ctx.ref.reward(CURVE_D)],
+            "marks": marks}
 
 
 @suite.test("adversarial rounds: your reward teaches the policy to stay and imitate", 1)

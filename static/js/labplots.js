@@ -97,13 +97,19 @@ function drawGail(ctx, view, o) {
       stroke: "blue", lo: 0, hi: horizon, ref: horizon, refLabel: horizon && `horizon ${horizon}` },
     { key: "distance", title: "distance to the expert", stroke: "teal", lo: 0 },
   ].filter((p) => (o[p.key] || []).some(Number.isFinite));
+  if (o.curve) panels.push({ key: "curve", title: "your reward r(D)", draw: drawRewardCurve });
   const cols = gailColumns(view.width, panels.length);
   const rows = Math.ceil(panels.length / cols);
   const pw = view.width / cols, ph = view.height / rows;
   panels.forEach((p, i) => {
-    const vals = o[p.key].filter(Number.isFinite);
     const x0 = (i % cols) * pw, y0 = Math.floor(i / cols) * ph;
     const r = plotRect(x0, y0, pw, ph);
+    if (p.draw) {
+      p.draw(ctx, r, o[p.key]);
+      title(ctx, p.title, x0 + 12, y0 + 10);
+      return;
+    }
+    const vals = o[p.key].filter(Number.isFinite);
     const first = p.key === "distance" ? 0 : 1;
     const n = vals.length;
     // zero stays in view (log D's rewards are all below it), with a margin on the open sides
@@ -122,6 +128,34 @@ function drawGail(ctx, view, o) {
     polyline(ctx, vals.map((v, j) => [x(first + j), y(v)]), { stroke: color(p.stroke), width: 2.2 });
     title(ctx, p.title, x0 + 12, y0 + 10);
   });
+}
+
+/** The student's reward over D ∈ [0, 1] beside GAIL's −log(1 − D) (dashed). Values that are
+ *  not finite (an unclipped log at D = 1, log D at 0) are marked in red at the panel's edge
+ *  with what they were, since a single one of them makes the policy-gradient step inf/NaN. */
+function drawRewardCurve(ctx, r, c) {
+  const pairs = (ys) => c.D.map((d, i) => [d, ys[i]]).filter(([, v]) => Number.isFinite(v));
+  const yours = pairs(c.yours), ref = pairs(c.reference);
+  const vals = [...yours, ...ref].map(([, v]) => v);
+  const low = Math.min(0, ...vals), high = Math.max(0, ...vals), pad = 0.1 * (high - low || 1);
+  const lo = low < 0 ? low - pad : 0, hi = high + pad;
+  const x = scale([0, 1], [r.x, r.x + r.w]);
+  const y = scale([lo, hi], [r.y + r.h, r.y]);
+  axes(ctx, r, x, y, { xlabel: "D (1 = looks like the expert)" });
+  polyline(ctx, ref.map(([d, v]) => [x(d), y(v)]), { stroke: color("muted"), width: 1.8, dash: [5, 4] });
+  polyline(ctx, yours.map(([d, v]) => [x(d), y(v)]), { stroke: color("warm"), width: 2.2 });
+  const marks = c.marks || [];
+  for (const m of marks) {
+    const py = m.value === "−∞" ? r.y + r.h - 5 : r.y + 5;
+    dots(ctx, [[x(m.D), py]], { fill: color("red"), r: 4.5 });
+  }
+  legend(ctx, [{ color: "warm", label: "yours", kind: "line" }], r.x + 8, r.y + 10);
+  legend(ctx, [{ color: "muted", label: "−log(1 − D), clipped", kind: "line" }], r.x + 8, r.y + 28);
+  if (marks.length) {
+    const shown = marks.slice(0, 3).map((m) => `${m.value} at D = ${m.D}`).join(", ");
+    label(ctx, `● ${shown}${marks.length > 3 ? ", …" : ""}`, r.x + 8, r.y + 50,
+          { fill: color("red"), weight: 650 });
+  }
 }
 
 /** Panels per row of the GAIL plot: each panel wants about 250 px. */
@@ -145,7 +179,8 @@ const DRAW = { dagger: drawDagger, mean_vs_mode: drawMeanVsMode, gail: drawGail 
 /** The canvas height (CSS px) an outcome wants at a given width. */
 export function outcomeHeight(outcome, width) {
   if (outcome?.kind === "gail") {
-    const n = ["accuracy", "reward", "steps", "distance"].filter((k) => outcome[k]?.length).length || 1;
+    const n = ["accuracy", "reward", "steps", "distance"].filter((k) => outcome[k]?.length).length
+      + (outcome.curve ? 1 : 0) || 1;
     const rows = Math.ceil(n / gailColumns(width, n));
     return rows === 1 ? 280 : rows * (rows > 2 ? 200 : 230);
   }
