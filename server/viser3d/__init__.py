@@ -1,13 +1,21 @@
 """3-D scenes with Viser (SPEC §9): the bench and the wind sim, per student, in the browser.
 
-* ``hub.py`` — the one Viser server of this process (127.0.0.1, internal port), its rooms
-  (one per watched sim session, named by an unguessable key) and the throttled update pump.
-* ``scenes.py`` — the bench and wind scenes, built per viewer from the sim's own dicts.
+In the app process:
+
+* ``hub.py`` — the rooms (one per watched sim session, named by an unguessable key), the
+  throttled feed of their states to the scene process, and that process's start, stop and
+  restart (``process.py``; the pipe's encoding is ``link.py``).
 * ``observer.py`` — the session observer that feeds a room, and the ``view3d`` command.
 * ``proxy.py`` — ``/viser/<key>/``: Viser's page and websocket through the main app.
 
+In the scene process (``child.py``, one per app process), which costs the app nothing:
+
+* ``scene_server.py`` — the one Viser server (127.0.0.1, internal port) and its update pump.
+* ``scenes.py`` — the bench and wind scenes, built per viewer from the sim's own dicts.
+
 ``start(app, settings)`` / ``stop(app)`` run in the app's lifespan; ``app.state.viser`` is the
-hub, or None with ``app.state.viser_off_reason`` saying why.
+hub, or None with ``app.state.viser_off_reason`` saying why. The web parts (``router``,
+``PageSecurity``) load on first use, so the scene process never imports the web framework.
 """
 from __future__ import annotations
 
@@ -16,8 +24,6 @@ from typing import Any
 
 from .hub import Room, ViserHub, ViserUnavailable
 from .observer import SceneObserver, view3d
-from .proxy import PageSecurity, router
-from .scenes import VIEWS
 
 log = logging.getLogger("lecture.viser")
 
@@ -28,11 +34,19 @@ OFF_REASON = ("The 3-D view is off on this server: it was started with --no-vise
               "The 2-D simulation above shows the same run.")
 
 
+def __getattr__(name: str) -> Any:
+    if name in ("router", "PageSecurity"):
+        from . import proxy
+        return getattr(proxy, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def _register_view3d(app: Any) -> None:
     """``view3d`` on every bench and wind socket (it answers with the reason when off)."""
     from sims.base import CommandError
 
     from ..sessions import ServerCommand
+    from .scenes import VIEWS
 
     async def handler(session: Any, args: dict) -> dict:
         if args:

@@ -34,7 +34,7 @@ class SceneObserver:
         self.history: list[tuple] = []
 
     def attach(self, room: Room) -> None:
-        room.snap.history = list(self.history)
+        room.set_history(self.history)
         self.history = []
         self.room = room
 
@@ -71,7 +71,8 @@ def view3d(hub: ViserHub | None, session: Any, reason_off: str | None = None) ->
     ``phase`` and ``step_no``). Raises ``ViserUnavailable`` with a student-facing reason when
     there is no 3-D view."""
     if hub is None or not hub.running:
-        raise ViserUnavailable(reason_off or "the 3-D view is off on this server "
+        raise ViserUnavailable((hub.failure if hub is not None else None) or reason_off
+                               or "the 3-D view is off on this server "
                                "(it was started with --no-viser)")
     sim = session.sim
     if sim is None:
@@ -82,12 +83,11 @@ def view3d(hub: ViserHub | None, session: Any, reason_off: str | None = None) ->
         return {"url": f"{PREFIX}/{observer.room.key}/"}
     room = hub.open_room(sim.id, sim.scene())
     room.reset(sim.scene(), sim.state(), getattr(sim, "seed", None))
-    room.snap.step = int(getattr(session, "step_no", 0) or 0)
+    room.step = int(getattr(session, "step_no", 0) or 0)
     room.set_params(sim.p)
     room.set_phase(_phase_name(getattr(session, "phase", "idle")))
     if observer is None:
         observer = SceneObserver(hub)
         session.observers.append(observer)
     observer.attach(room)
-    room.version += 1
     return {"url": f"{PREFIX}/{room.key}/"}

@@ -3,7 +3,8 @@
 Viser listens on 127.0.0.1 only and checks nothing itself (no auth, no Origin). This router
 is the door: the page is served for a live key only; the websocket (which Viser's client
 derives from the page address: ``ws(s)://<host>/viser/<key>``) must carry a live key and come
-from this app's own origin, and is then spliced to Viser with its ``viser-v<version>``
+from this app's own origin, and is then spliced to Viser (in the scene process, at the room's
+internal id: the key itself never leaves this process) with its ``viser-v<version>``
 subprotocol passed through. Client messages that ask for a public share link are dropped
 here (Viser's own handler is disabled too). When the key dies the spliced sockets close.
 """
@@ -97,12 +98,15 @@ def _page() -> tuple[bytes, bytes]:
 
 
 def _hub(app) -> ViserHub | None:
-    return getattr(app.state, "viser", None)
+    """The app's hub while it offers 3-D views (not once it gave its scene process up)."""
+    hub = getattr(app.state, "viser", None)
+    return hub if hub is not None and hub.running else None
 
 
 def _off_reason(app) -> str:
-    return getattr(app.state, "viser_off_reason", None) or (
-        "The 3-D view is off on this server (it was started with --no-viser).")
+    hub = getattr(app.state, "viser", None)
+    return (getattr(hub, "failure", None) or getattr(app.state, "viser_off_reason", None)
+            or "The 3-D view is off on this server (it was started with --no-viser).")
 
 
 def _no_key() -> JSONResponse:
@@ -186,7 +190,7 @@ async def viser_socket(websocket: WebSocket, key: str) -> None:
     offered = list(websocket.scope.get("subprotocols") or [])
     try:
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{hub.port}/{key}", subprotocols=offered or None,
+            f"ws://127.0.0.1:{hub.port}/{room.rid}", subprotocols=offered or None,
             compression=None, max_size=None, open_timeout=10, ping_interval=None)
     except Exception:
         log.warning("could not reach the 3-D scene server", exc_info=True)

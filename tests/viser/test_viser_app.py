@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import threading
 import time
 
@@ -14,7 +13,16 @@ import pytest
 import websockets
 
 from server.viser3d import ViserHub
-from tests.viser.conftest import SimClient, make_app, open_viewer, serve, subprotocol
+from tests.viser.conftest import (
+    SimClient,
+    make_app,
+    open_viewer,
+    port_free,
+    process_gone,
+    scene_processes,
+    serve,
+    subprotocol,
+)
 from tests.viser.wire import SceneLog, camera_message, encode, read_until
 
 BENCH_NODES = {"/lane/surface", "/lane/left_edge", "/lane/right_edge", "/rock", "/expert/left",
@@ -133,8 +141,7 @@ def test_the_share_link_request_does_nothing(live):
         await direct.send(encode("ShareUrlRequest"))
         await read_until(ws, log, lambda l: False, timeout=1.5)
         assert "ShareUrlUpdated" not in log.types()
-        assert hub.server._share_tunnel is None
-        assert hub.server.request_share_url() is None
+        assert hub.child_stats()["share_tunnel"] is False   # no tunnel was opened
         # a page that reached Viser without a key sees an empty scene: no room is its own
         dlog = SceneLog()
         await read_until(direct, dlog, lambda l: False, timeout=1.0)
@@ -202,11 +209,11 @@ def test_view3d_only_on_the_bench_and_wind_and_without_arguments(live):
 
 
 def test_no_viser_starts_cleanly_and_view3d_says_why(tmp_path):
-    pumps = lambda: sum(t.name == "viser-pump" for t in threading.enumerate())
-    before = pumps()
+    threads = lambda: sum(t.name in ("viser-feed", "viser-monitor") for t in threading.enumerate())
+    before, children = threads(), scene_processes()
     live, stop = serve(make_app(tmp_path, viser=False))
     try:
-        assert live.hub is None and pumps() == before
+        assert live.hub is None and threads() == before and scene_processes() == children
         assert httpx.get(f"{live.base}/healthz").status_code == 200
         r = httpx.get(f"{live.base}/viser/whatever/")
         assert r.status_code == 404 and "--no-viser" in r.json()["detail"]
@@ -223,31 +230,25 @@ def test_no_viser_starts_cleanly_and_view3d_says_why(tmp_path):
         stop()
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-        return True
-
-
-def test_stopping_the_server_frees_visers_port_and_threads(tmp_path):
+def test_stopping_the_server_ends_the_scene_process_and_frees_visers_port_and_threads(tmp_path):
     before = set(threading.enumerate())
     live, stop = serve(make_app(tmp_path))
-    port = live.hub.port
-    assert not _port_free(port)
-    assert live.hub.server._websock_server._host == "127.0.0.1"   # Viser listens on loopback only
+    port, pid = live.hub.port, live.hub.child_pid
+    assert pid in scene_processes()
+    assert not port_free(port)
+    assert live.hub.child_stats()["host"] == "127.0.0.1"   # Viser listens on loopback only
     stop()
-    assert _port_free(port)
+    assert process_gone(pid) and pid not in scene_processes()
+    assert port_free(port)
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and set(threading.enumerate()) - before:
         time.sleep(0.05)
     assert not (set(threading.enumerate()) - before), set(threading.enumerate()) - before
 
 
-def test_the_pump_sends_at_most_rate_hz_updates_per_viewer(live):
-    """Frames may come at any rate; a viewer gets at most ``rate_hz`` scene updates a second."""
+def test_at_most_rate_hz_states_reach_the_scene_process_and_each_viewer(live):
+    """Frames may come at any rate; the scene process is sent at most ``rate_hz`` states a
+    second of a room, and a viewer gets at most ``rate_hz`` scene updates a second."""
     hub: ViserHub = live.hub
 
     async def scenario():
@@ -255,15 +256,18 @@ def test_the_pump_sends_at_most_rate_hz_updates_per_viewer(live):
         url = (await b.view3d())["data"]["url"]
         ws, log = await viewer_log(live, url)
         assert await read_until(ws, log, lambda l: "/car" in l.nodes)
-        room = next(r for r in hub.rooms.values() if url.split("/")[2] == r.key)
-        state = dict(room.snap.state)
-        start, sent = hub.updates, time.monotonic()
+        room = hub.room(url.split("/")[2])
+        state = dict(room.state)
+        sent, updates, began = hub.sent, hub.child_stats()["updates"], time.monotonic()
         for i in range(3000):              # far faster than any session steps
-            room.post(i, state)
+            room.post(i, {**state, "car": {**state["car"], "x": i / 1000}})
             if i % 50 == 0:
                 await asyncio.sleep(0.005)
-        elapsed = time.monotonic() - sent
-        assert hub.updates - start <= hub.rate_hz * elapsed + 2
+        elapsed = time.monotonic() - began
+        assert 1 <= hub.sent - sent <= hub.rate_hz * elapsed + 2
+        assert await read_until(ws, log, lambda l: car_at(l, 2.999, state["car"]["y"]))
+        shown = hub.child_stats()["updates"] - updates
+        assert 1 <= shown <= hub.rate_hz * (time.monotonic() - began) + 2
         await ws.close()
         await b.close()
     run(scenario())
