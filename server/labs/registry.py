@@ -99,6 +99,11 @@ _default: Registry | None = None
 _lock = threading.Lock()
 
 
+def loaded_registry() -> Registry | None:
+    """The process-wide registry if it is loaded already (never blocks on loading it)."""
+    return _default
+
+
 def registry() -> Registry:
     """The process-wide registry (loaded lazily, after the grader's zygote exists)."""
     global _default

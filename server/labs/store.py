@@ -9,12 +9,19 @@ resolves each row's Future, so a 201 still goes out only once its result is on d
 A failed commit (the database locked past its timeout, the disk full) rolls back, so nothing
 is half-written; the rows of that batch are retried one by one, so one bad row cannot fail
 its neighbours, and each Future gets its own outcome (the router answers 503 on failure).
+
+The writer keeps one connection of its own for as long as it runs and inserts through the
+table (SQLAlchemy Core, one ``executemany`` per batch), not through ORM sessions: opening a
+SQLite connection per commit costs its PRAGMAs, and closing the last connection to a WAL
+database checkpoints and truncates the log (an fsync) every time. A connection that failed
+is closed and a new one opened for the next batch.
 """
 from __future__ import annotations
 
 import logging
 import queue
 import threading
+from collections import defaultdict
 from concurrent.futures import Future
 from typing import Any
 
@@ -40,11 +47,14 @@ class ResultWriter:
     def __init__(self, db: Any, model: type, batch: int = BATCH):
         self.db = db
         self.model = model
+        self.table = getattr(model, "__table__")  # a mapped class's table
         self.batch = max(1, int(batch))
         self.busy_seconds = BUSY_SECONDS
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._conn: Any = None          # the writer thread's own connection
+        self._busy_applied: float | None = None
         self.commits = 0
         """transactions committed (a figure for benchmarks and tests)"""
 
@@ -83,21 +93,39 @@ class ResultWriter:
             for _, future in items:
                 future.set_result(None)
 
+    def _connection(self) -> Any:
+        if self._conn is None:
+            self._conn = self.db.engine.connect()
+            self._busy_applied = None
+        if self._conn.dialect.name == "sqlite" and self._busy_applied != self.busy_seconds:
+            # a locked database answers within busy_seconds, not the engine's 30 s
+            self._conn.exec_driver_sql(f"PRAGMA busy_timeout={int(self.busy_seconds * 1000)}")
+            self._conn.commit()
+            self._busy_applied = self.busy_seconds
+        return self._conn
+
     def _commit(self, rows: list[dict]) -> None:
-        with self.db.session() as session:
-            sqlite = session.get_bind().dialect.name == "sqlite"
-            if sqlite:  # a locked database answers within busy_seconds, not the engine's 30 s
-                conn = session.connection()
-                before = conn.exec_driver_sql("PRAGMA busy_timeout").scalar()
-                conn.exec_driver_sql(f"PRAGMA busy_timeout={int(self.busy_seconds * 1000)}")
+        by_keys: defaultdict[tuple, list[dict]] = defaultdict(list)
+        for row in rows:      # one executemany per shape of row (they share one shape here)
+            by_keys[tuple(sorted(row))].append(row)
+        conn = self._connection()
+        try:
+            for same in by_keys.values():
+                conn.execute(self.table.insert(), same)
+            conn.commit()
+        except BaseException:
             try:
-                session.add_all([self.model(**row) for row in rows])
-                session.commit()
-            except BaseException:
-                session.rollback()       # nothing of this batch is kept
-                raise
-            finally:
-                if sqlite:               # the pooled connection goes back as it came
-                    session.connection().exec_driver_sql(f"PRAGMA busy_timeout={int(before)}")
-                    session.commit()
+                conn.rollback()          # nothing of this batch is kept
+            except Exception:  # noqa: BLE001 - the connection is dropped below
+                pass
+            self._drop_connection()
+            raise
         self.commits += 1
+
+    def _drop_connection(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            try:
+                conn.close()
+            except Exception:  # noqa: BLE001 - a broken connection may fail to close
+                pass

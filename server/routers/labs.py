@@ -9,12 +9,14 @@ starter code. The grader, the lab service and the registry come in through ``Dep
 from __future__ import annotations
 
 import asyncio
+import json
 import secrets
 import threading
 import weakref
 from concurrent.futures import Future
 
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, HTTPException, Request, Response
+from starlette.concurrency import run_in_threadpool
 from sqlalchemy import select
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
@@ -25,7 +27,7 @@ from ..grader import SandboxUnavailable
 from ..grader.limits import CodeProblem
 from ..labs.driver import Runner, limits_of, new_id
 from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
-from ..labs.registry import Lab, Registry, registry
+from ..labs.registry import Lab, Registry, loaded_registry, registry
 from ..labs.store import ResultWriter, storage_problem
 from .errors import errors
 from ..labs.service import ADDRESS_SECONDS_PER_MINUTE, PER_ADDRESS, LabService, Refused
@@ -36,14 +38,16 @@ HISTORY_LIMIT = 100
 _service_lock = threading.Lock()
 
 
-def get_registry() -> Registry:
-    """The labs on disk."""
-    return registry()
+async def get_registry() -> Registry:
+    """The labs on disk (async: a sync dependency would cost a worker-thread hop; the first
+    call loads them on a worker thread, off the event loop)."""
+    loaded = loaded_registry()
+    return loaded if loaded is not None else await run_in_threadpool(registry)
 
 
-def get_lab_service(request: Request) -> LabService:
+def lab_service_of(app) -> LabService:
     """The app's LabService (created on first use, sized from the settings)."""
-    state = request.app.state
+    state = app.state
     service = getattr(state, "lab_service", None)
     if service is None:
         with _service_lock:
@@ -59,7 +63,12 @@ def get_lab_service(request: Request) -> LabService:
     return service
 
 
-def get_grader(request: Request) -> Runner | None:
+async def get_lab_service(request: Request) -> LabService:
+    """The app's LabService (async: a sync dependency would cost a worker-thread hop)."""
+    return lab_service_of(request.app)
+
+
+async def get_grader(request: Request) -> Runner | None:
     """The app's sandboxed grader (None when it was not started); availability is checked
     per submission, after the request itself has been validated."""
     return getattr(request.app.state, "grader", None)
@@ -143,10 +152,11 @@ async def submit(lab_id: str, body: SubmissionIn, request: Request,
         service.cancel(admission)
         raise
     try:
-        result, stored = await asyncio.wrap_future(future)
+        _result, body, stored = await asyncio.wrap_future(future)
         if stored is not None:   # the 201 goes out only once the result is on disk
             await asyncio.wrap_future(stored)
-        return result
+        # serialised on the grading thread: the event loop only sends the bytes
+        return Response(body, status_code=201, media_type="application/json")  # type: ignore[return-value]
     except SandboxUnavailable as e:
         raise HTTPException(503, f"Grading is unavailable on this server ({e}). Your code was "
                                  f"not stored; try again in a minute.") from None
@@ -173,25 +183,28 @@ def result_writer(db) -> ResultWriter:
 
 
 def _grade_then_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
-                      submission_id: str) -> tuple[LabResult, Future | None]:
-    """Runs on a grading thread: grade, then hand the row to the writer (the thread goes on
-    to the next submission while it commits). Returns the result and the commit's Future;
-    code refused before running (status "rejected") is answered but not stored (None)."""
+                      submission_id: str) -> tuple[LabResult, bytes, Future | None]:
+    """Runs on a grading thread: grade, serialise the answer, then hand the row to the writer
+    (the thread goes on to the next submission while it commits). Returns the result, its
+    JSON (the 201's body) and the commit's Future; code refused before running (status
+    "rejected") is answered but not stored (None)."""
     seed = secrets.randbits(63)   # the hidden inputs' seed, kept so a regrade draws the same
     result = service.grade(lab, code, grader, student_id, submission_id, seed=seed)
+    body = result.model_dump_json().encode()
     if result.status == "rejected":
-        return result, None
+        return result, body, None
     stored = result_writer(db).store(
         id=result.id, lab_id=lab.id, student_id=student_id, code=code, status=result.status,
-        score=result.score, max_score=result.max_score, result=result.model_dump(mode="json"),
+        score=result.score, max_score=result.max_score, result=json.loads(body),
         created_at=result.created_at, grading_seed=seed)
-    return result, stored
+    return result, body, stored
 
 
 def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
                      submission_id: str) -> LabResult:
     """Grade, then wait until the result is committed."""
-    result, stored = _grade_then_store(service, db, lab, code, grader, student_id, submission_id)
+    result, _body, stored = _grade_then_store(service, db, lab, code, grader, student_id,
+                                              submission_id)
     if stored is not None:
         stored.result()
     return result

@@ -25,11 +25,10 @@ def test_a_class_of_300_behind_one_address_is_admitted_by_default():
 
 
 def test_grading_limits_per_address_come_from_the_settings(app_factory, tmp_path):
-    from server.routers.labs import get_lab_service
+    from server.routers.labs import lab_service_of
     app = app_factory(grading_per_address=3, grading_address_seconds=45.0)
     with TestClient(app):
-        request = type("R", (), {"app": app})()
-        service = get_lab_service(request)
+        service = lab_service_of(app)
         assert (service.per_address, service.address_seconds) == (3, 45.0)
 
 
