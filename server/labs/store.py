@@ -44,10 +44,10 @@ def storage_problem(exc: BaseException) -> str:
 
 
 class ResultWriter:
-    def __init__(self, db: Any, model: type, batch: int = BATCH):
+    def __init__(self, db: Any, model: Any, batch: int = BATCH):
         self.db = db
         self.model = model
-        self.table = getattr(model, "__table__")  # a mapped class's table
+        self.table = model.__table__  # a mapped class's table
         self.batch = max(1, int(batch))
         self.busy_seconds = BUSY_SECONDS
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
