@@ -15,7 +15,7 @@ from typing import Any, Callable
 from sims.base import Sim
 from sims.cache import ModelCache
 
-from .sessions import manifest_with
+from .first_messages import manifest_with
 
 log = logging.getLogger("lecture.runtime")
 

@@ -14,6 +14,11 @@ its errors to protocol codes. Two extension points (docs/SIM_GUIDE.md):
   is logged and dropped, never the session.
 * ``server_commands``: commands the server answers instead of the sim (``ServerCommand``),
   published in the manifest with ``server: true``.
+
+The frame path is short (a class's 6000 frames a second share one core): no timer per
+send (``server.sender``), observers looked up once per hook, ``ready`` built once per sim
+(``server.first_messages``). A sim with a heavy step (``Sim.threaded_step``) steps on a
+worker thread, one step at a time per session, so other sessions' frames go on meanwhile.
 """
 from __future__ import annotations
 
@@ -33,6 +38,12 @@ from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 from sims.base import CommandError, ParamError, Sim
 
 from . import protocol as P
+from .first_messages import manifest_with, ready_of, scene_of
+from .sender import Sender, SlowClient
+from .threaded_steps import ThreadedSteps
+
+__all__ = ["CommandCancelled", "Phase", "ServerCommand", "SimSession", "SlowClient",
+           "manifest_with", "ready_of", "scene_of"]
 
 log = logging.getLogger("lecture.sessions")
 
@@ -48,9 +59,6 @@ class CommandCancelled(Exception):
     """Raised in a command's worker thread at its next progress report once its session has
     gone: the work stops instead of running on for nobody."""
 
-
-class SlowClient(Exception):
-    """The client did not take a message within ``SEND_TIMEOUT_S``."""
 
 EPISODE_OVER = "the episode has ended; send reset to start another"
 
@@ -76,37 +84,6 @@ class ServerCommand:
     def spec(self) -> dict:
         return {"label": self.label, "help": self.help, "args": self.args,
                 "with_params": False, "returns_state": False, "server": True}
-
-
-_manifests: dict[tuple, tuple[tuple, dict]] = {}
-
-
-def manifest_with(sim_cls: type[Sim], server_commands: dict[str, ServerCommand] | None) -> dict:
-    """A sim's manifest plus the server's own commands for it (``server: true``).
-
-    Built once per sim and set of server commands (building it publishes JSON Schemas, several
-    milliseconds — too much for each of a class's sockets opening at once); callers must treat
-    the result as read-only."""
-    commands = server_commands or {}
-    key = (sim_cls, tuple(commands))
-    held = _manifests.get(key)
-    if held is None or any(a is not b for a, b in zip(held[0], commands.values())):
-        m = sim_cls.manifest()
-        m["commands"].update({name: c.spec() for name, c in commands.items()})
-        held = _manifests[key] = (tuple(commands.values()), m)
-    return held[1]
-
-
-_scenes: dict[type, tuple[Any, dict]] = {}
-
-
-def scene_of(sim: Sim) -> dict:
-    """``sim.scene()``, computed once per sim and models: a scene is static geometry (some
-    take a fraction of a second to build — too long for each of a class's sockets)."""
-    held = _scenes.get(type(sim))
-    if held is None or held[0] is not sim.models:
-        held = _scenes[type(sim)] = (sim.models, sim.scene())
-    return held[1]
 
 
 class SimSession:
@@ -138,9 +115,11 @@ class SimSession:
         self.fps = P.DEFAULT_FPS
         self.run_task: asyncio.Task | None = None
         self.command_task: asyncio.Task | None = None
-        self._send_lock = asyncio.Lock()
+        self.sender = Sender(ws, self.send_timeout)
         self._window_start = 0.0
         self._window_count = 0
+        self._hooks: dict[str, tuple[int, list]] = {}   # hook → (len(observers), bound methods)
+        self._steps = ThreadedSteps()                   # Sim.threaded_step only
 
     # ---- the manifest and the observers ---------------------------------------------------
     def manifest(self) -> dict:
@@ -150,15 +129,19 @@ class SimSession:
         return [*self.sim_cls.command_names(), *self.server_commands]
 
     def notify(self, hook: str, *args: Any) -> None:
-        for obs in list(self.observers):
-            fn = getattr(obs, hook, None)
-            if fn is None:
-                continue
+        held = self._hooks.get(hook)
+        if held is None or held[0] != len(self.observers):   # observers are appended
+            fns = [(obs, fn) for obs in self.observers
+                   if (fn := getattr(obs, hook, None)) is not None]
+            held = self._hooks[hook] = (len(self.observers), fns)
+        for obs, fn in held[1]:
             try:
                 fn(*args)
             except Exception:
                 log.exception("observer %r failed in %s; dropped", obs, hook)
-                self.observers.remove(obs)
+                if obs in self.observers:
+                    self.observers.remove(obs)
+                self._hooks.clear()
 
     @property
     def phase(self) -> Phase:
@@ -172,14 +155,8 @@ class SimSession:
 
     # ---- sending --------------------------------------------------------------------------
     async def send(self, msg: P._Msg | str) -> None:
-        text = msg if isinstance(msg, str) else P.dump(msg)
-        async with self._send_lock:
-            if self.ws.application_state == WebSocketState.CONNECTED:
-                try:
-                    async with asyncio.timeout(self.send_timeout):
-                        await self.ws.send_text(text)
-                except TimeoutError:
-                    raise SlowClient(f"no message taken for {self.send_timeout:g} s") from None
+        """Send one message (SlowClient once a send has waited over ``send_timeout``)."""
+        await self.sender.send(msg if isinstance(msg, str) else P.dump(msg))
 
     async def error(self, code: P.ErrorCode, message: str) -> None:
         await self.send(P.Error(code=code, message=message))
@@ -189,15 +166,12 @@ class SimSession:
         one, unless ``full`` (a new episode, or a command changed the state)."""
         assert self.sim is not None
         self.notify("on_frame", self.sim, self.step_no, state)
-        if self.frames != "delta":
-            await self.send(P.frame_text(self.step_no, state))
-            return
-        delta = None if full else P.frame_delta(self._last_state, state)
-        self._last_state = P.snapshot(state)
-        if delta is None:
-            await self.send(P.frame_text(self.step_no, state))
-        else:
-            await self.send(P.frame_text(self.step_no, **delta))
+        if self.frames == "delta":
+            delta = None if full else P.frame_delta(self._last_state, state)
+            self._last_state = P.snapshot(state)
+            if delta is not None:
+                return await self.send(P.frame_text(self.step_no, **delta))
+        await self.send(P.frame_text(self.step_no, state))
 
     def _progress_sender(self, command: str) -> Callable[..., None]:
         loop = asyncio.get_running_loop()
@@ -236,6 +210,7 @@ class SimSession:
     async def serve(self) -> None:
         await self.ws.accept()
         self._dropped = asyncio.get_running_loop().create_future()
+        watchdog = asyncio.ensure_future(self.sender.watch())
         try:
             def on_progress(task: str, done: int, total: int) -> None:
                 asyncio.ensure_future(self._send_quietly(P.Progress(
@@ -256,10 +231,7 @@ class SimSession:
             self.sim = self.sim_cls(self.models)
             self.sim.reset(None, seed=secrets.randbelow(2**32))
             self.notify("on_reset", self.sim)
-            manifest = self.manifest()
-            wire = P.wire_manifest(manifest)
-            await self.send(P.ready_text(self.sim_cls.id, dict(self.sim.p), wire["params"],
-                                         self.command_names(), scene_of(self.sim), wire))
+            await self.send(ready_of(self.sim, self.manifest(), self.command_names()))
             while True:
                 raw = await self._receive()
                 if not await self._handle_raw(raw):
@@ -278,6 +250,7 @@ class SimSession:
             log.exception("sim session %s crashed", self.sim_cls.id)
             await self._close(1011)
         finally:
+            watchdog.cancel()
             await self._cleanup()
             self.notify("on_close")
 
@@ -345,6 +318,7 @@ class SimSession:
             self._stop_running()
             return
         if isinstance(msg, P.Set):
+            await self._settle()
             try:
                 changes = sim.set_params(msg.params)
             except ParamError as e:
@@ -355,6 +329,7 @@ class SimSession:
         if self.command_task is not None and not self.command_task.done():
             await self.error("busy", "a command is still running; wait for its result")
             return
+        await self._settle()
         if isinstance(msg, P.Reset):
             seed = msg.seed if msg.seed is not None else secrets.randbelow(2**32)
             try:  # all-or-nothing: a refused reset leaves the episode as it was
@@ -374,9 +349,12 @@ class SimSession:
             self.fps = msg.fps
             if self.phase is not Phase.RUNNING:
                 self.phase = Phase.RUNNING
-                self.run_task = asyncio.ensure_future(self._run())
                 if self.on_run is not None:
                     asyncio.ensure_future(self.on_run())
+                # the first frame goes now, not at the run task's first turn
+                if self.sim_cls.threaded_step or await self._advance():
+                    self.run_task = asyncio.ensure_future(
+                        self._run(first=not self.sim_cls.threaded_step))
         elif isinstance(msg, P.Step):
             if self.phase is Phase.DONE:
                 await self.error("episode_over", EPISODE_OVER)
@@ -406,24 +384,37 @@ class SimSession:
         if self.phase is Phase.RUNNING:
             self.phase = Phase.IDLE
 
+    async def _settle(self) -> None:
+        """Wait for a threaded step under way: nothing else touches the sim meanwhile (one
+        whose run was paused still counts as a step)."""
+        self.step_no += await self._steps.settle()
+
     async def _advance(self) -> bool:
         """One step and its frame (and ``done``); False when the episode is over."""
-        assert self.sim is not None
-        state = self.sim.step()
+        sim = self.sim
+        assert sim is not None
+        if self.sim_cls.threaded_step:
+            await self._settle()
+            state = await self._steps.step(sim)
+        else:
+            state = sim.step()
         self.step_no += 1
         await self.send_frame(state)
-        if self.sim.done:
+        if sim.done:
             self.phase = Phase.DONE
-            await self.send(P.Done(summary=self.sim.summary()))
+            await self.send(P.Done(summary=sim.summary()))
             return False
         return True
 
-    async def _run(self) -> None:
+    async def _run(self, first: bool = False) -> None:
+        """Frames at ``fps`` while running; ``first``: the first one was sent already."""
         loop = asyncio.get_running_loop()
         next_at = loop.time()
         try:
             while self.phase is Phase.RUNNING:
-                if not await self._advance():
+                if first:
+                    first = False
+                elif not await self._advance():
                     break
                 if self.fps > 0:
                     # the rate is read each step, so a later `run` can change it live
@@ -457,6 +448,8 @@ class SimSession:
         progress = self._progress_sender(name)
         spec = self.sim_cls.commands.get(name)
         live = spec is not None and spec.returns_state
+        if live:
+            await self._settle()
         # evaluate works on a private instance so the live episode is untouched
         target = sim if live else self.sim_cls(self.models)
         if not live:

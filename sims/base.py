@@ -119,6 +119,9 @@ class Sim(ABC):
     labels: ClassVar[dict[str, str]] = {}
     #: modules (besides the sim's own and ``sims.learn``) whose source the models depend on
     sources: ClassVar[tuple[str, ...]] = ()
+    #: a live step takes milliseconds or more (e.g. a training round): the session runner
+    #: steps it on a worker thread so other sessions' frames are not held up meanwhile
+    threaded_step: ClassVar[bool] = False
     #: the typed frame and scene; ``None`` only for sims that have not declared them yet
     State: ClassVar[type[StateModel] | None] = None
     Scene: ClassVar[type[StateModel] | None] = None

@@ -137,6 +137,7 @@ class GailSim(Sim):
                           what="{rounds} rounds")
     labels = {"gail": "GAIL"}
     State, Scene = GailState, GailScene
+    threaded_step = True   # a round trains D and takes a PPO step: tens of milliseconds
 
     @classmethod
     def config(cls) -> GailConfig:

@@ -148,6 +148,7 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
         return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
 
     return {"frames_per_s": sum(s["frames"] for s in per) / seconds, "wall_s": wall,
+            "seconds": seconds,
             "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
             "first_frame_p50_ms": q(firsts, 0.5), "first_frame_p99_ms": q(firsts, 0.99),
             "ready_p50_ms": q(readies, 0.5), "ready_p99_ms": q(readies, 0.99),
@@ -175,6 +176,24 @@ def register(port: int, n: int) -> list[str]:
 SERVE_ENV = {v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds a process has used so far (Linux ``/proc``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measured(proc: subprocess.Popen, work) -> dict:
+    """``work()``'s figures plus the server's CPU time over it, per frame delivered: a cost
+    that, unlike the gaps, hardly depends on what else the machine is doing."""
+    before = cpu_seconds(proc.pid)
+    r = work()
+    cpu = cpu_seconds(proc.pid) - before
+    frames = r["frames_per_s"] * r["seconds"]
+    r["server_cpu_s"] = cpu
+    r["cpu_us_per_frame"] = cpu / frames * 1e6 if frames else float("nan")
+    return r
+
+
 def start(cmd: list[str], port: int, env: dict | None = None) -> subprocess.Popen:
     proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, **SERVE_ENV, **(env or {})},
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -188,7 +207,8 @@ def report(name: str, r: dict, n: int, fps: float) -> None:
           f"{r['gap_max_ms']:6.1f} ms | first frame p50 {r['first_frame_p50_ms']:.1f} ms "
           f"p99 {r['first_frame_p99_ms']:.1f} ms | ready p50 {r['ready_p50_ms']:.0f} ms p99 "
           f"{r['ready_p99_ms']:.0f} ms | dropped {r['dropped']} | "
-          f"{r['mean_frame_bytes']:.0f} B/frame (max {r['frame_bytes']})", flush=True)
+          f"{r['mean_frame_bytes']:.0f} B/frame (max {r['frame_bytes']}) | server CPU "
+          f"{r['cpu_us_per_frame']:.0f} µs/frame", flush=True)
     for e in r["errors"]:
         print("        error:", e)
 
@@ -205,6 +225,8 @@ def main() -> None:
     ap.add_argument("--class-at-once", action="store_true",
                     help="registered students, each its own token, connecting within 1 s")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON line too")
+    ap.add_argument("--profile", metavar="FILE",
+                    help="run the sim server under cProfile and write its stats to FILE")
     args = ap.parse_args()
     params = json.loads(args.params)
 
@@ -222,15 +244,21 @@ def main() -> None:
                     "from server.cli import WEBSOCKET_OPTIONS; "
                     f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
                     "**WEBSOCKET_OPTIONS)")
+        if args.profile:   # uvicorn re-raises SIGTERM once it has shut down: write them then
+            app_code = ("import cProfile, signal; _prof = cProfile.Profile(); "
+                        "signal.signal(signal.SIGTERM, lambda *_: (_prof.disable(), _prof.dump_stats("
+                        f"{str(Path(args.profile).resolve())!r}), sys.exit(0))); "
+                        f"_prof.enable()\n{app_code}")
         server = start([PY, "-c", app_code], port)
         try:
             # as served: the models load at start-up (train_on_startup reads the warm cache);
             # one visitor first, so the class meets a server that is up
             asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}", 1, 0.5, args.fps, params))
             tokens = register(port, args.sessions) if args.class_at_once else None
-            sim = asyncio.run(measure(f"ws://127.0.0.1:{port}/ws/sims/{args.sim}?frames={args.frames}",
-                                      args.sessions, args.seconds, args.fps, params, tokens,
-                                      spread=1.0 if args.class_at_once else 0.0))
+            sim = measured(server, lambda: asyncio.run(measure(
+                f"ws://127.0.0.1:{port}/ws/sims/{args.sim}?frames={args.frames}",
+                args.sessions, args.seconds, args.fps, params, tokens,
+                spread=1.0 if args.class_at_once else 0.0)))
         finally:
             server.terminate()
             server.wait()
@@ -241,9 +269,9 @@ def main() -> None:
         bare_file.write_text(BARE_APP)
         bare = start([PY, str(bare_file), str(size), str(bare_port)], bare_port)
         try:
-            base = asyncio.run(measure(f"ws://127.0.0.1:{bare_port}/ws/bare",
-                                       args.sessions, args.seconds, args.fps, {},
-                                       spread=1.0 if args.class_at_once else 0.0))
+            base = measured(bare, lambda: asyncio.run(measure(
+                f"ws://127.0.0.1:{bare_port}/ws/bare", args.sessions, args.seconds, args.fps, {},
+                spread=1.0 if args.class_at_once else 0.0)))
         finally:
             bare.terminate()
             bare.wait()

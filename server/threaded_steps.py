@@ -1,0 +1,46 @@
+"""Heavy sim steps on a worker thread (``Sim.threaded_step``, e.g. a GAIL round of tens of
+milliseconds): on the event loop, such a step would hold up every other session's frames.
+
+One shared worker (the event loop keeps the other core), and one step at a time per session:
+its run task awaits each step before asking for the next. A step cancelled before it starts
+(pause, close) never runs; once running it cannot be stopped, so it finishes on its own and
+``settle()`` waits for it before anything else touches the sim.
+"""
+from __future__ import annotations
+
+import asyncio
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
+
+#: the step worker shared by every session of the process
+_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-step")
+
+
+class ThreadedSteps:
+    """One session's steps on the worker."""
+
+    def __init__(self) -> None:
+        self._held: Future | None = None   # the step under way, or done and not yet taken
+
+    async def step(self, sim: Any) -> dict:
+        """``sim.step()`` on the worker; its state once done (``settle()`` first)."""
+        held = self._held = _pool.submit(sim.step)
+        try:
+            state = await asyncio.shield(asyncio.wrap_future(held))
+        except asyncio.CancelledError:
+            held.cancel()
+            raise
+        self._held = None
+        return state
+
+    async def settle(self) -> int:
+        """Wait for the step under way, if any: 1 if it ran to the end (a step whose frame
+        was never sent: its run was paused or closed meanwhile), else 0."""
+        held = self._held
+        if held is None:
+            return 0
+        await asyncio.wait({asyncio.wrap_future(held)})
+        if self._held is not held:      # another caller took it meanwhile
+            return 0
+        self._held = None
+        return int(not held.cancelled() and held.exception() is None)
