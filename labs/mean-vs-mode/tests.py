@@ -3,13 +3,14 @@
 Demonstrated steering actions at the rock are drawn here in the parent (two swerves, left and
 right); the student's three functions are called on them and compared with the reference's
 answers. The last test measures the averaging trap with the student's own functions and
-produces the data for the result plot. Eleven calls in all: grading stays cheap.
+produces the data for the result plot. Eleven calls in all, announced ahead where their
+inputs are known (see ``_announce``), so they reach the child in three messages.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from server.labs.harness import Context, Suite, Verdict, Wrong, as_float, close, fmt
+from server.labs.harness import Context, Suite, Verdict, Wrong, as_float, close, fmt, prefetch
 
 TITLE = "The mean of two good swerves"
 CHAPTER = 3
@@ -77,13 +78,27 @@ def _check_mean(call, ctx: Context, actions: np.ndarray, what: str, points: floa
                 + (why if why else f"you returned {fmt(got)}. Return the average of the demos."))
 
 
+def _announce(call, ctx: Context) -> None:
+    """Once per submission: the calls of the first four tests, whose inputs are all drawn
+    before any answer comes back, announced in the order the tests make them."""
+    if ctx.cache.get("announced"):
+        return
+    ctx.cache["announced"] = True
+    bal = balanced(ctx)
+    prefetch(call, ("mean_action", bal), ("mean_action", lopsided(ctx)),
+             *[("miss_distance", action, bal) for _, action in miss_cases(ctx)],
+             *[("nearest_mode", action, modes) for _, action, modes in nearest_cases(ctx)])
+
+
 @suite.test("mean_action: two equally common swerves", 2)
 def mean_balanced(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     return _check_mean(call, ctx, balanced(ctx), "a set with as many left as right swerves", 2)
 
 
 @suite.test("mean_action: one swerve three times as common", 2)
 def mean_lopsided(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     return _check_mean(call, ctx, lopsided(ctx), "a set with three right swerves for every left one",
                        2)
 
@@ -120,6 +135,7 @@ def miss_cases(ctx: Context) -> list[tuple[str, float]]:
 
 @suite.test("miss_distance: distance to the nearest demo", 2)
 def miss(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     right, notes = 0, []
     BALANCED = balanced(ctx)
     MISS_CASES = miss_cases(ctx)
@@ -171,6 +187,7 @@ def _mode_misconception(got: float, action: float, modes: np.ndarray) -> str:
 
 @suite.test("nearest_mode: commit to the closest mode", 2)
 def nearest(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     right, notes = 0, []
     NEAREST_CASES = nearest_cases(ctx)
     for what, action, modes in NEAREST_CASES:
@@ -192,8 +209,9 @@ def nearest(call, ctx: Context) -> Verdict:
 def trap(call, ctx: Context) -> Verdict:
     BALANCED = balanced(ctx)
     mean = _student_mean(call, ctx, BALANCED)
-    mean_miss = as_float(call("miss_distance", mean, BALANCED), "miss_distance")
     sample = float(BALANCED[0] + 0.03)          # one draw a multimodal policy might make
+    prefetch(call, ("miss_distance", mean, BALANCED), ("nearest_mode", sample, MODES))
+    mean_miss = as_float(call("miss_distance", mean, BALANCED), "miss_distance")
     mode = as_float(call("nearest_mode", sample, MODES), "nearest_mode")
     mode_miss = as_float(call("miss_distance", mode, BALANCED), "miss_distance")
     ctx.outcome = {

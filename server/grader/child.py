@@ -22,6 +22,8 @@ FILENAME = "<submission>"
 #: how much of a student's own exception message is quoted back (its first line only): enough
 #: to recognise the error, too little to carry the hidden inputs out
 EXCEPTION_CHARS = 160
+#: reply kinds after which the parent ends the session (the rest of a batch is not run)
+FATAL_REPLIES = ("output_too_large", "memory")
 
 
 class OutputTooLarge(BaseException):
@@ -164,15 +166,13 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
 
     _send(guarded(load), None)
 
-    while True:
-        msg = _recv()
-        if msg is None:
-            return
+    def answer(msg: dict) -> tuple[bytes, bool]:
+        """One call's reply frame, and whether the parent ends the session on it."""
         name = msg.get("name")
         fn = namespace.get(name) if isinstance(name, str) else None
         if not callable(fn):
-            _send(fail("missing_function", message=f"Your code does not define a function named {name!r}."))
-            continue
+            return protocol.dumps(fail("missing_function", message=f"Your code does not define a "
+                                                                   f"function named {name!r}.")), False
         args = protocol.from_tree(msg.get("args", []))
         kwargs = protocol.from_tree(msg.get("kwargs", {}))
         value_cap = msg.get("reply_bytes")
@@ -193,9 +193,23 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
         try:
             data = protocol.dumps(reply)
         except protocol.ProtocolError as e:
-            data = protocol.dumps(fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}"))
+            reply = fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}")
+            data = protocol.dumps(reply)
         if len(data) > value_cap + limits.frame_overhead:
-            data = protocol.dumps(fail("output_too_large",
-                                       message=f"The value returned by {name}() is {len(data)} bytes; "
-                                               f"the limit is {value_cap}."))
-        protocol.write_frame(layers.RESP_FD, data)
+            reply = fail("output_too_large", message=f"The value returned by {name}() is {len(data)} "
+                                                     f"bytes; the limit is {value_cap}.")
+            data = protocol.dumps(reply)
+        return data, reply.get("kind") in FATAL_REPLIES
+
+    while True:
+        msg = _recv()
+        if msg is None:
+            return
+        # {"op": "calls", "calls": [call, ...]}: several calls in one message, answered one
+        # frame each as soon as each returns (so what ran before a crash still counts)
+        batch = msg.get("calls") if msg.get("op") == "calls" else [msg]
+        for entry in batch if isinstance(batch, list) else ():
+            data, fatal = answer(entry if isinstance(entry, dict) else {})
+            protocol.write_frame(layers.RESP_FD, data)
+            if fatal:
+                break

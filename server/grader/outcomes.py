@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 from typing import NamedTuple
 
 #: the kinds of failure a student is told about
@@ -22,3 +24,25 @@ class StudentCodeError(Exception):
 class Elapsed(NamedTuple):
     cpu: float
     wall: float
+
+
+def exit_error(status: int, cpu: float, cpu_limit: int, we_killed: bool) -> StudentCodeError:
+    """What a child's wait status means for the student (``we_killed``: the parent sent the
+    SIGKILL because the child closed its result pipe)."""
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        # RLIMIT_CPU has soft = hard, so the kernel sends SIGKILL; the rusage it reports
+        # can be a few ticks short of the limit
+        if sig in (signal.SIGKILL, signal.SIGXCPU) and cpu >= 0.8 * cpu_limit:
+            return StudentCodeError("timeout", f"Your code used more than {cpu_limit} s of CPU time.")
+        if sig == signal.SIGKILL and we_killed:
+            return StudentCodeError("crashed", "Your code closed the grader's result pipe.")
+        if sig == signal.SIGSYS:
+            return StudentCodeError("crashed", "Your code made a forbidden system call and was stopped.")
+        try:
+            name = signal.Signals(sig).name
+        except ValueError:
+            name = f"signal {sig}"
+        return StudentCodeError("crashed", f"Your code's process was killed by {name}.")
+    code = os.WEXITSTATUS(status)
+    return StudentCodeError("crashed", f"Your code ended its process (exit status {code}) before returning.")

@@ -16,6 +16,9 @@ REQUIRED_LAYERS = ("fds", "setsid", "uid", "rlimits", "no_new_privs", "landlock"
                    "zygote_single_thread")
 
 
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
 def proc_status(pid: int) -> dict[str, str]:
     """``/proc/<pid>/status`` as a dict of its fields."""
     out = {}
@@ -24,6 +27,33 @@ def proc_status(pid: int) -> dict[str, str]:
             key, _, value = line.partition(":")
             out[key] = value.strip()
     return out
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU of the process ``pid`` so far (None once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def lost_layers(pid: int, expected: dict[str, bool], claimed: dict) -> list[str]:
+    """The layers that held at the self-test (``expected``) but not for the child ``pid``:
+    by its own report (``claimed``) or, for the key ones, seen from outside through /proc."""
+    lost = [name for name, ok in expected.items() if ok and name in CHILD_LAYERS and not claimed.get(name)]
+    try:
+        st = proc_status(pid)
+        if expected.get("seccomp") and st.get("Seccomp") != "2":
+            lost.append("seccomp(/proc)")
+        if expected.get("no_new_privs") and st.get("NoNewPrivs") != "1":
+            lost.append("no_new_privs(/proc)")
+        if expected.get("uid") and st.get("Uid", "0").split()[0] == "0":
+            lost.append("uid(/proc)")
+    except OSError:
+        lost.append("proc")
+    return lost
 
 
 def outside_view(pid: int) -> dict:

@@ -18,8 +18,8 @@ from typing import Any
 from . import protocol, selftest
 from .control import Forked, SandboxUnavailable, ZygoteClient, is_running, kill_and_close
 from .limits import Limits
-from .outcomes import KINDS, Elapsed, StudentCodeError
-from .procview import CHILD_LAYERS, REQUIRED_LAYERS, proc_status
+from .outcomes import KINDS, Elapsed, StudentCodeError, exit_error
+from .procview import REQUIRED_LAYERS, cpu_seconds, lost_layers
 
 log = logging.getLogger("server.grader")
 
@@ -75,7 +75,7 @@ class Session:
         try:
             self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
             self.layer_errors = dict(hello.get("errors", {}))
-            self._send({"op": "load", "code": self._code})
+            self._send_bytes(protocol.dumps({"op": "load", "code": self._code}))
             reply = self._reply("loading your code", self._limits.reply_min_bytes)
             self.functions = [f for f in reply.get("functions", []) if isinstance(f, str)][:1000]
         except BaseException:
@@ -115,30 +115,64 @@ class Session:
     def _read_cpu(self) -> float:
         if self._forked is None:
             return self._cpu
-        try:
-            with open(f"/proc/{self._forked.pid}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except (OSError, IndexError, ValueError, AttributeError):
-            return self._cpu
+        cpu = cpu_seconds(self._forked.pid)
+        return self._cpu if cpu is None else cpu
 
     # ---------------------------------------------------------------- calls
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> Any:
         """Call the student's function ``name``; returns the decoded value or raises StudentCodeError."""
+        self._check_live()
+        if name not in self.functions:
+            raise StudentCodeError("missing_function", f"Your code does not define a function named {name!r}.")
+        request, value_cap = self._request(name, args, kwargs)
+        self._send_bytes(request)
+        return self._value(name, self._reply(f"{name}()", value_cap))
+
+    def call_many(self, calls: list[tuple[str, tuple, dict]]) -> list[tuple[bool, Any]]:
+        """Make several calls ``(name, args, kwargs)`` in one message: the child runs them in
+        this order, exactly as one ``call`` after another would, and answers each as soon as
+        it returns. One outcome per call: ``(True, value)``, or ``(False, StudentCodeError)``
+        -- after an error that ends the session, every later call gets that same error."""
+        self._check_live()
+        outcomes: list[tuple[bool, Any] | None] = [None] * len(calls)
+        sent: list[tuple[int, str, int]] = []
+        parts = []
+        for i, (name, args, kwargs) in enumerate(calls):
+            if name not in self.functions:   # never sent, as with call()
+                outcomes[i] = (False, StudentCodeError(
+                    "missing_function", f"Your code does not define a function named {name!r}."))
+                continue
+            request, value_cap = self._request(name, args, kwargs)
+            parts.append(request)
+            sent.append((i, name, value_cap))
+        if parts:
+            self._send_bytes(b'{"op":"calls","calls":[' + b",".join(parts) + b"]}")
+        for i, name, value_cap in sent:
+            if self._dead is not None:
+                outcomes[i] = (False, self._dead)
+                continue
+            try:
+                outcomes[i] = (True, self._value(name, self._reply(f"{name}()", value_cap)))
+            except StudentCodeError as e:
+                outcomes[i] = (False, e)
+        return [o if o is not None else (False, self._dead) for o in outcomes]
+
+    def _check_live(self) -> None:
         if self._dead is not None:
             raise self._dead
         if self._forked is None:
             raise RuntimeError("use the session as a context manager: with grader.session(code) as child")
-        if name not in self.functions:
-            raise StudentCodeError("missing_function", f"Your code does not define a function named {name!r}.")
+
+    def _request(self, name: str, args: tuple, kwargs: dict) -> tuple[bytes, int]:
+        """One call's request, and the size its reply may have (as large as the call warrants;
+        the child is told so)."""
         request = protocol.dumps({"op": "call", "name": name, "args": protocol.to_tree(list(args)),
                                   "kwargs": protocol.to_tree(kwargs)})
-        # the reply may be as large as this call warrants, and the child is told so
         value_cap = self._limits.reply_bytes(len(request))
-        request = request[:-1] + b',"reply_bytes":' + str(value_cap).encode() + b"}"
-        self._send_bytes(request)
-        reply = self._reply(f"{name}()", value_cap)
+        return request[:-1] + b',"reply_bytes":' + str(value_cap).encode() + b"}", value_cap
+
+    def _value(self, name: str, reply: dict) -> Any:
         started = time.thread_time()
         try:
             return protocol.from_tree(reply.get("value"), self._limits.reply_values,
@@ -160,9 +194,6 @@ class Session:
             self._die(StudentCodeError(
                 "output_too_large", f"Reading the values your code returned took the grader more "
                                     f"than {self._limits.decode_seconds:g} s; return plain arrays."))
-
-    def _send(self, msg: dict) -> None:
-        self._send_bytes(protocol.dumps(msg))
 
     def _send_bytes(self, data: bytes) -> None:
         assert self._forked is not None  # call() checked it; a dead session raised before
@@ -222,11 +253,10 @@ class Session:
 
     def _die_unavailable_or(self, classify) -> None:
         try:
-            error = classify()
+            self._die(classify())
         except SandboxUnavailable:
             self._die(StudentCodeError("crashed", "The grader stopped during this submission."), quiet=True)
             raise
-        self._die(error)
 
     def _die(self, error: StudentCodeError, quiet: bool = False) -> None:
         self._dead = error
@@ -258,29 +288,12 @@ class Session:
             slot.event.wait(NOTICE_SECONDS)
         status, cpu = slot.status, slot.cpu or 0.0
         self._cpu = max(self._cpu, cpu)
-        limit = self._limits.cpu_seconds
         if status is None:
             if self._grader._zygote is None or not self._grader._zygote.alive():
                 # not the student's doing: the app answers 503 and the submission can be retried
                 raise SandboxUnavailable("the grader stopped or restarted during this submission")
             return StudentCodeError("crashed", "Your code's process ended without a report.")
-        if os.WIFSIGNALED(status):
-            sig = os.WTERMSIG(status)
-            # RLIMIT_CPU has soft = hard, so the kernel sends SIGKILL; the rusage it reports
-            # can be a few ticks short of the limit
-            if sig in (signal.SIGKILL, signal.SIGXCPU) and cpu >= 0.8 * limit:
-                return StudentCodeError("timeout", f"Your code used more than {limit} s of CPU time.")
-            if sig == signal.SIGKILL and we_killed:
-                return StudentCodeError("crashed", "Your code closed the grader's result pipe.")
-            if sig == signal.SIGSYS:
-                return StudentCodeError("crashed", "Your code made a forbidden system call and was stopped.")
-            try:
-                name = signal.Signals(sig).name
-            except ValueError:
-                name = f"signal {sig}"
-            return StudentCodeError("crashed", f"Your code's process was killed by {name}.")
-        code = os.WEXITSTATUS(status)
-        return StudentCodeError("crashed", f"Your code ended its process (exit status {code}) before returning.")
+        return exit_error(status, cpu, self._limits.cpu_seconds, we_killed)
 
 
 class Grader:
@@ -481,17 +494,7 @@ class Grader:
     def _vet_child(self, pid: int, layers: dict, errors: dict) -> None:
         """Fail closed per child: the layers that held at self-test must hold now, seen from outside."""
         expected = self._layers or {name: True for name in REQUIRED_LAYERS}
-        lost = [name for name, ok in expected.items() if ok and name in CHILD_LAYERS and not layers.get(name)]
-        try:
-            st = proc_status(pid)
-            if expected.get("seccomp") and st.get("Seccomp") != "2":
-                lost.append("seccomp(/proc)")
-            if expected.get("no_new_privs") and st.get("NoNewPrivs") != "1":
-                lost.append("no_new_privs(/proc)")
-            if expected.get("uid") and st.get("Uid", "0").split()[0] == "0":
-                lost.append("uid(/proc)")
-        except OSError:
-            lost.append("proc")
+        lost = lost_layers(pid, expected, layers)
         if lost and not self.dev_mode:
             raise SandboxUnavailable("a sandbox layer did not hold for this child: " + ", ".join(
                 f"{n} ({errors.get(n, '')})" if errors.get(n) else n for n in lost))

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import logging
 import secrets
+from collections import deque
 import time
 import uuid
 from contextlib import AbstractContextManager
 from datetime import datetime, timezone
 from typing import Any, Protocol
+
+import numpy as np
 
 from server.grader import Limits, SandboxUnavailable, StudentCodeError
 from server.grader.protocol import safe_text
@@ -78,7 +81,8 @@ def explain(err: StudentCodeError, function: str | None, limits: Limits = Limits
 
 
 class _TrackedChild:
-    """``call`` for the tests: remembers the last function called and a fatal failure."""
+    """``call`` for the tests: remembers the last function called and a fatal failure, and
+    answers calls announced with :meth:`prefetch` from one round trip to the child."""
 
     def __init__(self, child: Child):
         self._child = child
@@ -86,21 +90,66 @@ class _TrackedChild:
         self.fatal: StudentCodeError | None = None
         self.unavailable: SandboxUnavailable | None = None
         self.calls = 0
+        self._ahead: deque[tuple[str, tuple, tuple[bool, Any]]] = deque()
 
     def __call__(self, name: str, *args: Any) -> Any:
         self.last_function = name
         if self.fatal is not None:
             raise self.fatal
         self.calls += 1
+        if self._ahead:
+            ahead_name, ahead_args, (ok, value) = self._ahead.popleft()
+            if ahead_name == name and _same_args(ahead_args, args):
+                if ok:
+                    return value
+                return self._raise(value)
+            self._ahead.clear()   # the tests went another way: from here on, call by call
         try:
             return self._child.call(name, *args)
         except SandboxUnavailable as e:  # the grader failed, not the code: no grade from this run
             self.unavailable = e
             raise
         except StudentCodeError as e:
-            if e.kind in FATAL_KINDS:
-                self.fatal = e
+            return self._raise(e)
+
+    def _raise(self, e: StudentCodeError) -> Any:
+        if e.kind in FATAL_KINDS:
+            self.fatal = e
+        raise e
+
+    def prefetch(self, calls: list[tuple[Any, ...]]) -> None:
+        """The next calls the tests will make, ``(name, *args)`` each, in their order: sent to
+        the child in one message (a child without ``call_many`` just gets them one by one,
+        when they are made). Each later ``call`` that matches the next one announced is
+        answered from here; a failure is raised when its call is made, where it would have
+        been."""
+        many = getattr(self._child, "call_many", None)
+        if self.fatal is not None or not calls or not callable(many):
+            return
+        try:
+            outcomes = many([(c[0], tuple(c[1:]), {}) for c in calls])
+        except SandboxUnavailable as e:
+            self.unavailable = e
             raise
+        self._ahead.extend((c[0], tuple(c[1:]), o) for c, o in zip(calls, outcomes))
+
+
+def _same_args(a: tuple, b: tuple) -> bool:
+    """Whether a call's arguments are those announced (the very objects, or equal numbers)."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if x is y:
+            continue
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and x.dtype == y.dtype
+                    and x.shape == y.shape and np.array_equal(x, y, equal_nan=True)):
+                return False
+        elif type(x) is not type(y) or not isinstance(x, (int, float, str)):
+            return False
+        elif x != y and not (x != x and y != y):   # equal, or both NaN
+            return False
+    return True
 
 
 def _now() -> datetime:

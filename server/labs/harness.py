@@ -26,6 +26,17 @@ class Call(Protocol):
     def __call__(self, name: str, *args: Any) -> Any: ...
 
 
+def prefetch(call: Call, *calls: tuple[Any, ...]) -> None:
+    """Announce the next calls ``(name, *args)`` a test will make, in their order, so the
+    grader sends them to the child in one message instead of one round trip each. Only for
+    calls whose arguments do not depend on what earlier ones returned; the test then makes
+    them with ``call`` as usual and gets the same values and errors, at the same points.
+    (A ``call`` without the ability, as in some logic tests, ignores it.)"""
+    ahead = getattr(call, "prefetch", None)
+    if callable(ahead):
+        ahead(list(calls))
+
+
 @dataclass(frozen=True)
 class Verdict:
     """The points a test awards and the feedback the student reads."""

@@ -35,6 +35,27 @@ def test_one_child_serves_many_calls_and_keeps_state(grader):
         assert 0 <= cpu < 2 and 0 < wall < 5
 
 
+def test_several_calls_in_one_message_run_in_order_each_with_its_own_outcome(grader):
+    code = ("n = 0\ndef bump(k):\n    global n\n    n += k\n    return n\n"
+            "def boom():\n    raise ValueError('no')\n")
+    with grader.session(code) as child:
+        out = child.call_many([("bump", (2,), {}), ("boom", (), {}), ("nope", (), {}),
+                               ("bump", (), {"k": 3})])
+        assert out[0] == (True, 2) and out[3] == (True, 5)      # in order, state kept
+        assert out[1][0] is False and out[1][1].kind == "exception" and "no" in out[1][1].message
+        assert out[2][0] is False and out[2][1].kind == "missing_function"
+        assert child.call("bump", 1) == 6                       # the session goes on
+
+
+def test_a_crash_inside_a_batch_keeps_the_answers_before_it(grader):
+    code = "import os\ndef f(x):\n    return x\ndef die():\n    os._exit(3)\n"
+    with grader.session(code) as child:
+        out = child.call_many([("f", (1,), {}), ("die", (), {}), ("f", (2,), {})])
+    assert out[0] == (True, 1)
+    assert out[1][0] is False and out[1][1].kind == "crashed"
+    assert out[2] == (False, out[1][1])                         # never run: the same error
+
+
 def test_scalars_strings_dicts_nan(grader):
     code = "import math\ndef f():\n    return {'a': [1, 2.5, None, True], 'b': 'é', 'nan': math.nan, 'x': float('inf')}\n"
     v = run(grader, code)

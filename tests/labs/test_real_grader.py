@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import io
 import json
+from contextlib import contextmanager
 
 import pytest
 
@@ -21,6 +22,50 @@ def test_reference_full_marks_and_starter_below_in_the_sandbox(labs, real_grader
         {t.name: t.output for t in ref.tests if t.score < t.max_score}
     starter = grade(lab, lab.starter_code, real_grader)
     assert starter.status == "graded" and starter.score < starter.max_score
+
+
+class _OneByOne:
+    """The real grader, but every call its own round trip (no call_many)."""
+
+    def __init__(self, grader):
+        self.grader, self.limits = grader, grader.limits
+
+    def status(self):
+        return self.grader.status()
+
+    @contextmanager
+    def session(self, code):
+        with self.grader.session(code) as child:
+            yield type("Child", (), {"call": staticmethod(child.call)})()
+
+
+MEAN_VS_MODE_VARIANTS = {
+    "reference": source("mean-vs-mode", "reference.py"),
+    "starter": source("mean-vs-mode", "starter.py"),
+    "median and an error": (
+        "import numpy as np\ndef mean_action(a):\n    return float(np.median(a))\n"
+        "def miss_distance(a, d):\n    if a > 1:\n        raise ValueError('far')\n"
+        "    return float(np.min(np.abs(np.asarray(d) - a)))\n"
+        "def nearest_mode(a, m):\n    return 'left'\n"),
+    "stateful": (
+        "n = 0\ndef mean_action(a):\n    global n\n    n += 1\n    return float(n)\n"
+        "def miss_distance(a, d):\n    return float(n)\n"
+        "def nearest_mode(a, m):\n    global n\n    n += 10\n    return float(m[0])\n"),
+    "exits in nearest_mode": (
+        source("mean-vs-mode", "reference.py")
+        + "\ndef nearest_mode(action, modes):\n    import os\n    os._exit(1)\n"),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(MEAN_VS_MODE_VARIANTS))
+def test_announced_calls_grade_exactly_as_one_call_at_a_time(labs, real_grader, variant):
+    lab, code = labs.get("mean-vs-mode"), MEAN_VS_MODE_VARIANTS[variant]
+    batched = grade(lab, code, real_grader, seed=11)
+    one_by_one = grade(lab, code, _OneByOne(real_grader), seed=11)
+    assert [(t.score, t.output) for t in batched.tests] == \
+        [(t.score, t.output) for t in one_by_one.tests]
+    assert (batched.status, batched.score, batched.outcome) == \
+        (one_by_one.status, one_by_one.score, one_by_one.outcome)
 
 
 def test_replace_instead_of_append_gets_partial_credit_in_the_sandbox(labs, real_grader):
