@@ -10,12 +10,13 @@ from __future__ import annotations
 import os
 import secrets
 from datetime import datetime, timezone
-from typing import Any, Iterator
+from typing import Any, AsyncIterator
 
 from fastapi import Request
+from starlette.concurrency import run_in_threadpool
 from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
                         create_engine, event)
-from sqlalchemy.pool import NullPool
+from sqlalchemy.pool import QueuePool
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
 
 
@@ -101,6 +102,8 @@ POOL_SIZE = int(os.environ.get("LECTURE_DB_POOL_SIZE", "20"))
 #: connections over POOL_SIZE (closed again when idle); -1: no bound. Bounded below the app's
 #: worker threads, a busy process could have every thread wait for a connection another holds
 POOL_OVERFLOW = int(os.environ.get("LECTURE_DB_POOL_OVERFLOW", "-1"))
+#: SQLite connections each process keeps open (more are opened when needed, never waited for)
+SQLITE_POOL_SIZE = int(os.environ.get("LECTURE_SQLITE_POOL_SIZE", "16"))
 #: the advisory lock (any fixed number) held while one process migrates a shared database
 MIGRATION_LOCK = 7_243_001
 
@@ -130,11 +133,13 @@ class Database:
         kwargs: dict[str, Any] = {}
         if url.startswith("sqlite"):
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
-            # No pool limit: a request holds its connection across thread hops (dependencies
+            # Connections are kept (opening one costs its pragmas, and closing the last one
+            # checkpoints and deletes the WAL: both per request without a pool), but the pool
+            # has no limit: a request holds its connection across thread hops (dependencies
             # and endpoint run on separate worker threads), so with a bounded pool a busy
             # class deadlocks — every worker waits for a connection held by a request that
-            # waits for a worker. A SQLite connection is a cheap file handle.
-            kwargs["poolclass"] = NullPool
+            # waits for a worker. Connections over SQLITE_POOL_SIZE are closed when returned.
+            kwargs.update(poolclass=QueuePool, pool_size=SQLITE_POOL_SIZE, max_overflow=-1)
         elif url.startswith("postgresql"):
             # several processes share one server: each keeps a small pool (SPEC §11), checked
             # before use so a restarted PostgreSQL costs one retry, not a failed request
@@ -169,10 +174,21 @@ class Database:
         return self.sessions()
 
 
-def get_db(request: Request) -> Iterator[Session]:
-    """FastAPI dependency: one session per request."""
-    with request.app.state.db.session() as session:
+async def get_db(request: Request) -> AsyncIterator[Session]:
+    """FastAPI dependency: one session per request.
+
+    Made on the event loop, which costs no thread hop: a session does no I/O until its first
+    statement, which runs on the endpoint's worker thread. Closed on the loop too when that
+    does no I/O either (no connection held, or SQLite's local rollback); a PostgreSQL session
+    still inside a transaction is closed on a worker thread (a round trip to the server)."""
+    session = request.app.state.db.session()
+    try:
         yield session
+    finally:
+        if session.in_transaction() and session.get_bind().dialect.name != "sqlite":
+            await run_in_threadpool(session.close)
+        else:
+            session.close()
 
 
 # the multi-process tables (grading queue, shared limits, live sessions) share this metadata,

@@ -21,7 +21,9 @@ def first_attempts(db: Session):
 
 def class_progress(db: Session) -> list[dict]:
     """One dict per student (registration order): identity and progress."""
-    students = db.scalars(select(Student).order_by(Student.created_at, Student.id)).all()
+    students = db.execute(select(Student.id, Student.name, Student.email, Student.created_at,
+                                 Student.join_hash, Student.joined_at)
+                          .order_by(Student.created_at, Student.id)).all()
     opened: dict[str, list[int]] = defaultdict(list)
     for sid, ch in db.execute(select(ChapterVisit.student_id, ChapterVisit.chapter_id)
                               .order_by(ChapterVisit.chapter_id)):

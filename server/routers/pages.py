@@ -4,6 +4,9 @@ The chapter's prose is rendered into the page here, on the server, so it reads w
 JavaScript and arrives in the first response; the ES modules in ``static/js`` then mount the
 simulation, quiz and lab widgets into the fragment's placeholders and fill in the student's
 progress marks. Templates are plain ``string.Template`` files in ``server/templates/``.
+
+The pages depend only on the lecture's content (read once), so each is rendered once and kept;
+the handlers are ``async`` and answer from that copy, on the event loop, without a thread hop.
 """
 from __future__ import annotations
 
@@ -32,9 +35,9 @@ def _template(name: str) -> Template:
 
 
 def _page(*, title: str, body: str, script: str, body_class: str, description: str,
-          body_data: str = "", status_code: int = 200, head_extra: str = "") -> HTMLResponse:
+          body_data: str = "", head_extra: str = "") -> str:
     lec = content.lecture()
-    html = _template("layout.html").substitute(
+    return _template("layout.html").substitute(
         page_title=escape(title),
         description=escape(description),
         script=script,
@@ -45,7 +48,6 @@ def _page(*, title: str, body: str, script: str, body_class: str, description: s
         body=body,
         head_extra=head_extra,
     )
-    return HTMLResponse(html, status_code=status_code)
 
 
 def _short_title(title: str) -> str:
@@ -96,6 +98,7 @@ def _nav_item(meta: content.ChapterMeta, current: int) -> str:
     )
 
 
+@functools.cache
 def _widget_modules() -> str:
     """Data attributes naming the widget modules that exist, so the page never asks for a
     missing one (a 404 there would be a console error and a broken widget)."""
@@ -128,7 +131,12 @@ def _pager(prev: content.ChapterMeta | None, nxt: content.ChapterMeta | None) ->
 
 
 @router.get("/", response_class=HTMLResponse)
-def home() -> HTMLResponse:
+async def home() -> HTMLResponse:
+    return HTMLResponse(_home_html())
+
+
+@functools.cache
+def _home_html() -> str:
     lec = content.lecture()
     chapters = content.chapters()
     body = _template("home.html").substitute(
@@ -143,18 +151,24 @@ def home() -> HTMLResponse:
 
 
 @router.get("/chapters/{chapter_id}", response_class=HTMLResponse)
-def chapter_page(chapter_id: int) -> HTMLResponse:
+async def chapter_page(chapter_id: int) -> HTMLResponse:
     chapters = content.chapters()
-    lec = content.lecture()
-    try:
-        meta = content.chapter(chapter_id)
-        fragment = content.chapter_html(chapter_id)
-    except KeyError:
+    if not any(c.id == chapter_id for c in chapters):
+        lec = content.lecture()
         body = _template("not_found.html").substitute(chapter_id=chapter_id,
                                                       last=len(chapters) - 1)
-        return _page(title=f"No chapter {chapter_id} · {lec.title}", body=body,
-                     script="/static/js/home.js", body_class="page-missing",
-                     description=lec.subtitle, status_code=404)
+        return HTMLResponse(_page(title=f"No chapter {chapter_id} · {lec.title}", body=body,
+                                  script="/static/js/home.js", body_class="page-missing",
+                                  description=lec.subtitle), status_code=404)
+    return HTMLResponse(_chapter_html(chapter_id))
+
+
+@functools.cache
+def _chapter_html(chapter_id: int) -> str:
+    chapters = content.chapters()
+    lec = content.lecture()
+    meta = content.chapter(chapter_id)
+    fragment = content.chapter_html(chapter_id)
     index = next(i for i, c in enumerate(chapters) if c.id == meta.id)
     prev = chapters[index - 1] if index > 0 else None
     nxt = chapters[index + 1] if index + 1 < len(chapters) else None
@@ -173,8 +187,13 @@ def chapter_page(chapter_id: int) -> HTMLResponse:
 
 
 @router.get("/instructor", response_class=HTMLResponse)
-def instructor_page() -> HTMLResponse:
+async def instructor_page() -> HTMLResponse:
     """The instructor's dashboard; its data comes from /api/instructor/* with the token."""
+    return HTMLResponse(_instructor_html())
+
+
+@functools.cache
+def _instructor_html() -> str:
     lec = content.lecture()
     return _page(title=f"Instructor · {_short_title(lec.title)}", body=_template("instructor.html").template,
                  script="/static/js/instructor.js", body_class="page-instructor",

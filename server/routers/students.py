@@ -75,15 +75,16 @@ def progress_of(db: Session, student_id: str) -> dict:
     runs = dict(db.execute(select(SimRun.sim_id, SimRun.runs)
                            .where(SimRun.student_id == student_id)).all())
     quizzes: dict[str, dict] = {}
-    attempts = db.scalars(select(QuizAttempt).where(QuizAttempt.student_id == student_id)
-                          .order_by(QuizAttempt.id))
-    for a in attempts:
-        q = quizzes.setdefault(a.quiz_id, {"attempts": 0, "correct": False,
-                                           "first_choice": a.choice, "first_correct": a.correct})
+    # plain rows, not ORM objects: this runs for every page a student opens
+    attempts = db.execute(select(QuizAttempt.quiz_id, QuizAttempt.choice, QuizAttempt.correct)
+                          .where(QuizAttempt.student_id == student_id).order_by(QuizAttempt.id))
+    for quiz_id, choice, correct in attempts:
+        q = quizzes.setdefault(quiz_id, {"attempts": 0, "correct": False,
+                                         "first_choice": choice, "first_correct": correct})
         q["attempts"] += 1
-        q["correct"] = q["correct"] or a.correct
-        q["last_choice"] = a.choice
-        q["last_correct"] = a.correct
+        q["correct"] = q["correct"] or correct
+        q["last_choice"] = choice
+        q["last_correct"] = correct
     for quiz_id, q in quizzes.items():
         try:
             q["explanation"] = content.quiz(quiz_id).explanations[q["last_choice"]]
