@@ -18,12 +18,12 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import msgspec
-import websockets
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from .hub import ViserHub
+from .splice import TRANSPORT, Upstream, page_transport
 
 log = logging.getLogger("lecture.viser")
 router = APIRouter(tags=["3-D scenes"])
@@ -32,7 +32,7 @@ router = APIRouter(tags=["3-D scenes"])
 BLOCKED_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
 #: the largest message a page may send (camera and GUI updates are a few hundred bytes)
 MAX_CLIENT_MESSAGE = 256 * 1024
-#: close codes (RFC 6455 / Viser) passed on to the page as they are
+#: the close code of a refused handshake (before accept: the page gets HTTP 403)
 _POLICY = 1008
 
 #: headers on the page: it carries the key in its address, so it must not leak or be framed
@@ -67,13 +67,18 @@ PAGE_CSP = "; ".join([  # noqa: FLY002 — one directive a line
 
 class PageSecurity:
     """ASGI middleware, outermost: gives ``/viser/<key>/`` pages ``PAGE_CSP`` in place of the
-    app-wide policy (which forbids the inline script Viser's client is made of)."""
+    app-wide policy (which forbids the inline script Viser's client is made of), and leaves a
+    ``/viser/<key>`` websocket's transport in its scope for the splice (``splice.py``)."""
 
     def __init__(self, app):
         self.app = app
 
     async def __call__(self, scope, receive, send) -> None:
         path = scope.get("path", "")
+        if scope["type"] == "websocket" and path.startswith("/viser/"):
+            transport = page_transport(send)
+            if transport is not None:
+                scope = {**scope, TRANSPORT: transport}
         if scope["type"] != "http" or not (path.startswith("/viser/") and path.endswith("/")
                                            and path.count("/") == 3):
             await self.app(scope, receive, send)
@@ -189,9 +194,7 @@ async def viser_socket(websocket: WebSocket, key: str) -> None:
         return
     offered = list(websocket.scope.get("subprotocols") or [])
     try:
-        upstream = await websockets.connect(
-            f"ws://127.0.0.1:{hub.port}/{room.rid}", subprotocols=offered or None,
-            compression=None, max_size=None, open_timeout=10, ping_interval=None)
+        upstream = await Upstream.connect(hub.port, f"/{room.rid}", offered)
     except Exception:
         log.warning("could not reach the 3-D scene server", exc_info=True)
         await websocket.close(1011)
@@ -206,41 +209,36 @@ async def viser_socket(websocket: WebSocket, key: str) -> None:
     if room.closed:
         done.set()
 
-    async def to_page() -> None:
-        async for message in upstream:
-            if isinstance(message, bytes):
-                await websocket.send_bytes(message)
-            else:
-                await websocket.send_text(message)
-
     async def to_viser() -> None:
         while True:
             event = await websocket.receive()
             if event["type"] == "websocket.disconnect":
                 return
-            data = event.get("bytes")
+            data, text = event.get("bytes"), False
             if data is None:
-                text = event.get("text")
-                if text is None:
+                if event.get("text") is None:
                     continue
-                data = text.encode()
+                data, text = event["text"].encode(), True
             if len(data) > MAX_CLIENT_MESSAGE:
                 await websocket.close(1009)
                 return
             if _blocked(data):
                 continue
-            await upstream.send(data)
+            await upstream.send(data, text)
 
-    tasks = [asyncio.ensure_future(to_page()), asyncio.ensure_future(to_viser()),
-             asyncio.ensure_future(done.wait())]
+    # Viser's frames go to the page's transport as they are, when the server lets us reach it
+    to_page = asyncio.ensure_future(upstream.pump(websocket.scope.get(TRANSPORT),
+                                                  websocket.send_bytes))
+    tasks = [to_page, asyncio.ensure_future(to_viser()), asyncio.ensure_future(done.wait())]
     code = 1000
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-        if upstream.close_code not in (None, 1000, 1005, 1006):
-            code = upstream.close_code   # e.g. 1002: the page's Viser version does not match
+        closed = to_page.result() if to_page.done() and not to_page.exception() else None
+        if closed not in (None, 1000, 1005, 1006):
+            code = closed                # e.g. 1002: the page's Viser version does not match
         elif done.is_set():
             code = 1001                  # the session (and its key) ended
-    except (WebSocketDisconnect, websockets.ConnectionClosed):
+    except (WebSocketDisconnect, ConnectionError):
         pass
     finally:
         room.links.discard(close_link)

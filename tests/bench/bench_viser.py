@@ -1,19 +1,25 @@
 """Benchmark (not a test): the 2-D frame gaps of N sim sessions, without and with 20 of them
-also watched in 3-D through Viser (SPEC §9, §10).
+also watched in 3-D through Viser (SPEC §9, §10), beside a bare WebSocket baseline.
 
     .venv/bin/python tests/bench/bench_viser.py [--sessions 200] [--watchers 20] [--seconds 10]
-                                                [--sim road] [--watch-sim bench]
+                                                [--sim road] [--watch-sim bench] [--rounds 1]
 
-Starts the real app (uvicorn, loopback, temp data dir, the test model cache, Viser on) in a
-subprocess. Run A: N sessions connect (a few at a time: start-up is not what is measured),
-`reset`, then all `run` at 30 fps from the same moment; the client measures the gap between
-consecutive frames of each session. With `--sim road` (SPEC §10's sessions) the first
-`--watchers` sessions are `--watch-sim` ones (bench), in both runs. Run B, same server, same
-sessions: those `--watchers` also ask `view3d` and open the 3-D page's websocket through the proxy, as a browser
-does (camera message first, then every scene update is read; decoding is left out, as a
-browser does it on its own machine). Both runs print
-side by side; SPEC §10's bar is a p99 gap ≤ 100 ms with none dropped. Measured on a shared
-machine the absolute figures move with its load: compare A and B from the same run.
+Starts the real app (uvicorn, loopback, temp data dir, the test model cache, Viser on, served
+as ``lecture serve`` serves) in a subprocess. With ``--sim road`` (SPEC §10's sessions) the
+first ``--watchers`` sessions are ``--watch-sim`` ones (bench) and the rest road, in every run.
+Each round has two runs on the same server, alternating: "2-D", N sessions connect (a few at a
+time: start-up is not what is measured), ``reset``, then all ``run`` at 30 fps (delta frames,
+as the widget asks) from the same moment, the client measuring the gap between consecutive
+frames of each session; "+3-D", the same, but the ``--watchers`` sessions also ask ``view3d``
+and open the 3-D page's websocket through the proxy as a browser does (camera message first,
+then every scene update is read; decoding is left out, a browser does it on its own machine).
+Then a bare FastAPI endpoint sends as many frames of the same size at the same rate
+(``bench_sessions.BARE_APP``): what the machine can deliver at all.
+
+Printed per run: frames/s, gap p50/p99/max, dropped sessions, and CPU time per frame of the
+app process and of its 3-D scene process (``server.viser3d.child``): the CPU figures hardly
+depend on what else the machine runs, the gaps do. SPEC §10's bar: p99 gap ≤ 100 ms, none
+dropped. On a shared machine compare the rows of one run, not figures across runs.
 """
 from __future__ import annotations
 
@@ -30,13 +36,14 @@ from pathlib import Path
 import websockets
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_sessions import PY, ROOT, free_port, report, start
+from bench_sessions import BARE_APP, PY, ROOT, cpu_seconds, free_port, start
+from bench_sessions import measure as measure_bare
 
 sys.path.insert(0, str(ROOT))
 from tests.viser.wire import camera_message
 
 
-async def watch(base: str, ws_sim, url: str, stop: asyncio.Event, stats: dict) -> None:
+async def watch(base: str, url: str, stop: asyncio.Event, stats: dict) -> None:
     """A 3-D page: connect through the proxy, send the camera, read every update."""
     import viser
     origin = base.replace("ws://", "http://")
@@ -58,7 +65,7 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
                       ready: list) -> None:
     try:
         async with gate:    # connect a few at a time: a session's start-up is not measured here
-            ws = await websockets.connect(f"{base}/ws/sims/{sim}", max_size=2**22,
+            ws = await websockets.connect(f"{base}/ws/sims/{sim}?frames=delta", max_size=2**22,
                                           open_timeout=300, ping_interval=None)
             while json.loads(await ws.recv())["type"] != "ready":
                 pass
@@ -75,7 +82,7 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
                         break
                     if msg["type"] == "error":
                         raise RuntimeError(msg["message"])
-                viewer = asyncio.ensure_future(watch(base, ws, msg["data"]["url"], stop, stats))
+                viewer = asyncio.ensure_future(watch(base, msg["data"]["url"], stop, stats))
             ready.append(1)
             await go.wait()                        # every session runs from the same moment
             await ws.send(json.dumps({"type": "run", "fps": fps}))
@@ -95,7 +102,7 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
                     stats["gaps"].append(now - last)
                 last = now
                 stats["frames"] += 1
-                stats["bytes"] = max(stats["bytes"], len(raw))
+                stats["bytes"] += len(raw)
                 if now >= end:
                     break
             if viewer is not None:
@@ -106,8 +113,12 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
         stats["errors"].append(repr(e)[:120])
 
 
+def q(xs: list[float], p: float) -> float:
+    return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
+
+
 async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fps: float,
-                  watch_sim: str, mixed: int) -> dict:
+                  watch_sim: str, mixed: int, pids: dict[str, int]) -> dict:
     per = [{"gaps": [], "frames": 0, "bytes": 0, "dropped": 0, "errors": [],
             "viewer_frames": 0, "viewer_bytes": 0} for _ in range(n)]
     gate, go, ready = asyncio.Semaphore(8), asyncio.Event(), []
@@ -118,22 +129,53 @@ async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fp
     while len(ready) + sum(s["dropped"] for s in per) < n:
         await asyncio.sleep(0.2)
     await asyncio.sleep(1.0)                       # the 3-D pages have connected
+    cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
     go.set()
     await asyncio.gather(*tasks)
-
-    def q(xs, p):
-        return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
-
+    cpu = {name: cpu_seconds(pid) - cpu0[name] for name, pid in pids.items()}
     gaps = sorted(g for s in per for g in s["gaps"])
-    watched = sorted(g for s in per[:watchers] for g in s["gaps"])
-    return {"frames_per_s": sum(s["frames"] for s in per) / seconds,
+    # the 3-D-capable sessions (watched in the +3-D runs), compared across runs
+    watched = sorted(g for s in per[:max(watchers, mixed)] for g in s["gaps"])
+    frames = sum(s["frames"] for s in per)
+    return {"frames_per_s": frames / seconds, "seconds": seconds,
             "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
             "watched_p99_ms": q(watched, 0.99),
-            "first_frame_p50_ms": float("nan"), "first_frame_p99_ms": float("nan"),
-            "dropped": sum(s["dropped"] for s in per), "frame_bytes": max(s["bytes"] for s in per),
+            "dropped": sum(s["dropped"] for s in per),
+            "mean_frame_bytes": sum(s["bytes"] for s in per) / max(1, frames),
+            "app_cpu_us_per_frame": cpu.get("app", float("nan")) / max(1, frames) * 1e6,
+            "app_cpu_s": cpu.get("app", float("nan")),
+            "scene_cpu_s": cpu.get("scenes", float("nan")),
             "viewer_frames_per_s": sum(s["viewer_frames"] for s in per) / seconds,
             "viewer_kb_per_s": sum(s["viewer_bytes"] for s in per) / seconds / 1024,
+            "load": os.getloadavg()[0],
             "errors": [e for s in per for e in s["errors"]][:3]}
+
+
+def scene_process_of(app_pid: int) -> int | None:
+    """The pid of the app's 3-D scene process (its child running ``server.viser3d.child``)."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError):
+            continue
+        if ppid == app_pid and b"server.viser3d.child" in cmd:
+            return int(entry.name)
+    return None
+
+
+def line(name: str, r: dict, n: int, fps: float) -> None:
+    scene = (f" | 3-D process {r['scene_cpu_s'] / r['seconds'] * 100:4.0f}% of a core"
+             if r.get("scene_cpu_s") == r.get("scene_cpu_s") else "")
+    print(f"{name:>6}: {r['frames_per_s']:6.0f} frames/s (ideal {n * fps:.0f}) | gap p50 "
+          f"{r['gap_p50_ms']:5.1f} ms  p99 {r['gap_p99_ms']:6.1f} ms  max {r['gap_max_ms']:6.1f} ms"
+          f" | dropped {r['dropped']} | app CPU {r['app_cpu_us_per_frame']:4.0f} µs/frame"
+          f" ({r['app_cpu_s'] / r['seconds'] * 100:3.0f}% of a core)"
+          f"{scene} | load {r['load']:.1f}", flush=True)
+    for e in r["errors"]:
+        print("        error:", e)
 
 
 def main() -> None:
@@ -144,10 +186,15 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--sim", default="road", help="the sim of the sessions (SPEC §10: road)")
     ap.add_argument("--watch-sim", default="bench", choices=("bench", "wind"),
-                    help="the sim of the sessions that are (in run B) watched in 3-D")
+                    help="the sim of the sessions that are (in the +3-D runs) watched in 3-D")
+    ap.add_argument("--rounds", type=int, default=1, help="2-D / +3-D pairs on the same server")
+    ap.add_argument("--no-bare", action="store_true", help="skip the bare WebSocket baseline")
+    ap.add_argument("--profile", metavar="FILE",
+                    help="run the app under cProfile (its event loop's thread) and write the stats")
     args = ap.parse_args()
     watchers = min(args.watchers, args.sessions)
     mixed = watchers if args.sim != args.watch_sim else 0
+    runs: list[tuple[str, dict]] = []
 
     with tempfile.TemporaryDirectory() as tmp:
         port = free_port()
@@ -157,36 +204,67 @@ def main() -> None:
                     f"ModelCache({models!r}).load_or_train(sims.load({sim_id!r}))")
             subprocess.run([PY, "-c", warm], cwd=ROOT, check=True)
         app_code = ("import uvicorn; from pathlib import Path; from server.app import create_app; "
-                    "from server.settings import Settings; "
+                    "from server.settings import Settings; from server.cli import WEBSOCKET_OPTIONS; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
-                    "train_on_startup=False, start_grader=False, viser=True)); "
+                    "train_on_startup=True, start_grader=False, viser=True)); "
                     f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
-                    "ws_max_size=1048576)")
+                    "**WEBSOCKET_OPTIONS)")
+        if args.profile:   # uvicorn re-raises SIGTERM after its shutdown: the stats are written then
+            out = str(Path(args.profile).resolve())
+            app_code = ("import cProfile, signal; _prof = cProfile.Profile(); "
+                        "signal.signal(signal.SIGTERM, lambda *_: (_prof.disable(), "
+                        f"_prof.dump_stats({out!r}))); _prof.enable()\n{app_code}")
         server = start([PY, "-c", app_code], port)
         base = f"ws://127.0.0.1:{port}"
         try:
-            alone = asyncio.run(measure(base, args.sim, args.sessions, 0, args.seconds, args.fps,
-                                        args.watch_sim, mixed))
-            with_3d = asyncio.run(measure(base, args.sim, args.sessions, watchers, args.seconds,
-                                          args.fps, args.watch_sim, mixed))
+            pids = {"app": server.pid}
+            scenes = scene_process_of(server.pid)
+            if scenes is not None:
+                pids["scenes"] = scenes
+            for _ in range(args.rounds):
+                for name, w in (("2-D", 0), ("+3-D", watchers)):
+                    runs.append((name, asyncio.run(measure(
+                        base, args.sim, args.sessions, w, args.seconds, args.fps,
+                        args.watch_sim, mixed, pids))))
         finally:
             server.terminate()
             server.wait()
 
-    load = os.getloadavg()
+        bare = None
+        if not args.no_bare:
+            bare_port = free_port()
+            size = max(0, int(runs[0][1]["mean_frame_bytes"]) - 60)   # the same bytes a frame
+            bare_file = Path(tmp) / "bare_app.py"
+            bare_file.write_text(BARE_APP)
+            proc = start([PY, str(bare_file), str(size), str(bare_port)], bare_port)
+            try:
+                cpu0 = cpu_seconds(proc.pid)
+                bare = asyncio.run(measure_bare(f"ws://127.0.0.1:{bare_port}/ws/bare",
+                                                args.sessions, args.seconds, args.fps, {}))
+                frames = bare["frames_per_s"] * args.seconds
+                bare["app_cpu_s"] = cpu_seconds(proc.pid) - cpu0
+                bare["app_cpu_us_per_frame"] = bare["app_cpu_s"] / max(1, frames) * 1e6
+                bare["load"] = os.getloadavg()[0]
+            finally:
+                proc.terminate()
+                proc.wait()
+
     kinds = (f"{args.sessions - mixed} {args.sim} + {mixed} {args.watch_sim}" if mixed
              else f"{args.sessions} {args.sim}")
-    print(f"\n{kinds} sessions × {args.fps:g} fps for {args.seconds:g} s; "
-          f"load average {load[0]:.1f} on {os.cpu_count()} cores (a shared machine: compare "
-          "the two rows, not the absolute figures)")
-    report("2-D", alone, args.sessions, args.fps)
-    report("+3-D", with_3d, args.sessions, args.fps)
-    print(f"  with {watchers} watched in 3-D: their own 2-D p99 gap "
-          f"{with_3d['watched_p99_ms']:.1f} ms; the viewers got "
-          f"{with_3d['viewer_frames_per_s']:.0f} scene updates/s in all "
-          f"({with_3d['viewer_frames_per_s'] / max(watchers, 1):.1f} per viewer, ≤ 30 by design), "
-          f"{with_3d['viewer_kb_per_s']:.0f} KiB/s")
-    for name, r in (("2-D alone", alone), ("with 3-D", with_3d)):
+    print(f"\n{kinds} sessions × {args.fps:g} fps for {args.seconds:g} s, delta frames, "
+          f"{os.cpu_count()} cores (a shared machine: compare the rows, not the absolute figures)")
+    first = max(watchers, mixed)
+    for name, r in runs:
+        line(name, r, args.sessions, args.fps)
+        seen = (f"; the viewers got {r['viewer_frames_per_s']:.0f} scene frames/s in all "
+                f"({r['viewer_frames_per_s'] / max(watchers, 1):.1f} per viewer), "
+                f"{r['viewer_kb_per_s']:.0f} KiB/s" if name == "+3-D" else "")
+        print(f"        the first {first} sessions' own 2-D p99 gap {r['watched_p99_ms']:.1f} ms"
+              f"{seen}")
+    if bare is not None:
+        bare["scene_cpu_s"] = float("nan")
+        line("bare", bare, args.sessions, args.fps)
+    for name, r in runs:
         ok = r["gap_p99_ms"] <= 100 and r["dropped"] == 0
         print(f"  target (p99 gap ≤ 100 ms, none dropped), {name}: {'met' if ok else 'NOT met'}")
 

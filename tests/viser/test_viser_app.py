@@ -271,3 +271,33 @@ def test_at_most_rate_hz_states_reach_the_scene_process_and_each_viewer(live):
         await ws.close()
         await b.close()
     run(scenario())
+
+
+@pytest.mark.parametrize("raw", [True, False], ids=["frames-as-they-come", "re-sent-messages"])
+def test_visers_frames_reach_the_page_through_either_splice(live, monkeypatch, raw):
+    """Under uvicorn the proxy writes Viser's frames to the page's transport as they came; on
+    a server whose transport it cannot reach it re-sends each message. Both show the run."""
+    from server.viser3d import proxy
+    found: list = []
+
+    def spy(send):
+        transport = real(send) if raw else None
+        found.append(transport)
+        return transport
+    real = proxy.page_transport
+    monkeypatch.setattr(proxy, "page_transport", spy)
+
+    async def scenario():
+        b = await SimClient.open(live, "bench", live.student("Hedy"))
+        await b.send(type="reset", params={"method": "bc"}, seed=21)
+        await b.expect("frame")
+        url = (await b.view3d())["data"]["url"]
+        ws, log = await viewer_log(live, url)
+        assert await read_until(ws, log, lambda l: BENCH_NODES <= set(l.nodes))
+        last = (await b.steps(20))["state"]["car"]
+        assert await read_until(ws, log, lambda l: car_at(l, last["x"], last["y"]))
+        await ws.send(camera_message(position=(1.0, -5.0, 4.0)))   # the page's input still flows
+        await ws.close()
+        await b.close()
+    run(scenario())
+    assert found and all((t is not None) == raw for t in found), found
