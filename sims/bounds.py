@@ -71,6 +71,25 @@ def loglog_slope(hs, costs, ses=None) -> float | None:
     return float(np.polyfit(np.log(h[keep]), np.log(c[keep]), 1, w=w)[0])
 
 
+def fleet_step(policies: dict, E: np.ndarray, Psi: np.ndarray, h: int, epsilon: float,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step of the live fleet, vectorised as ``road.rollout`` steps: the first half of the
+    cars driven by BC, the rest by DAgger, all at road step ``h``. Returns the new E and Ψ
+    and each car's 0–1 imitation cost of the step. (``BoundsSim.step`` is this step with
+    table lookups per curvature.)"""
+    n2 = len(E)
+    s = np.full(n2, h, np.int64)
+    obs = road.observation_index(np.stack([E, Psi, s], axis=1))
+    chosen = np.where(np.arange(n2) < n2 // 2, policies["bc"].table[obs],
+                      policies["dagger"].table[obs])
+    u, pick = rng.random((2, n2))                       # a slip's draw, and which other bin
+    shift = 1 + (pick * (road.N_ACTIONS - 1)).astype(np.int64)
+    executed = road.slip(chosen, epsilon, u, shift)
+    cost = zero_one_loss(executed, road.EXPERT_TABLE_ARRAY[obs])
+    E, Psi, _ = road.advance(E, Psi, s, executed)
+    return E, Psi, cost
+
+
 class BoundsState(StateModel):
     """The live sweep: the fleet's mean imitation cost so far against the two bounds."""
     h: int
@@ -146,28 +165,65 @@ class BoundsSim(Sim):
         self.Psi = np.zeros(2 * n, np.int64)
         self.cost = np.zeros(2 * n, np.int64)
         self.h = 0
+        self._totals = [0, 0]        # the two halves' cost sums, kept as the cars pay
 
     def step(self) -> dict:
+        """One step of the fleet: ``fleet_step`` with the observation looked up in a table
+        per road curvature (≈ 20 numpy calls instead of ≈ 40; the same draws and the same
+        integers, which a test checks against ``fleet_step``)."""
         if self.done:
             return self.state()
-        n2 = len(self.E)
-        s = np.full(n2, self.h, np.int64)
-        obs = road.observation_index(np.stack([self.E, self.Psi, s], axis=1))
-        chosen = np.where(np.arange(n2) < n2 // 2, self.policies["bc"].table[obs],
-                          self.policies["dagger"].table[obs])
-        u, shift = self.rng.random(n2), self.rng.integers(1, road.N_ACTIONS, n2)
-        executed = road.slip(chosen, self.p["epsilon"], u, shift)
-        self.cost += zero_one_loss(executed, road.EXPERT_TABLE_ARRAY[obs])
-        self.E, self.Psi, _ = road.advance(self.E, self.Psi, s, executed)
+        h, n2 = self.h, len(self.E)
+        k0 = road.K_LIST[h]
+        chosen_col, wanted_col, offset = self._lookup(k0, road.K_LIST[h + road.K_AHEAD])
+        cell = np.minimum(np.maximum(self.E, -road.E_SENSE), road.E_SENSE)
+        cell *= 2 * road.PSI_SENSE + 1
+        cell += np.minimum(np.maximum(self.Psi, -road.PSI_SENSE), road.PSI_SENSE)
+        cell += offset
+        executed = chosen_col.take(cell)
+        u, pick = self.rng.random((2, n2))
+        slipped = u < self.p["epsilon"]
+        if np.count_nonzero(slipped):
+            shift = 1 + (pick * (road.N_ACTIONS - 1)).astype(np.int64)
+            executed = np.where(slipped, (executed + shift) % road.N_ACTIONS, executed)
+        mistakes = executed != wanted_col.take(cell)
+        self.cost += mistakes
+        half = n2 // 2
+        self._totals[0] += int(np.count_nonzero(mistakes[:half]))
+        self._totals[1] += int(np.count_nonzero(mistakes[half:]))
+        executed -= 2 + k0
+        self.Psi += executed
+        self.E += self.Psi
         self.h += 1
         return self.state()
 
+    def _lookup(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For the curvatures (k, k ahead) of this step: each car's policy action and the
+        expert's action by clipped (E, Ψ) cell, and each car's offset into them (its
+        policy's block, and the sensors' saturation shift)."""
+        key = (id(self.policies["bc"]), id(self.policies["dagger"]))
+        if getattr(self, "_tables_key", None) != key:
+            self._tables_key, self._tables = key, {}
+        held = self._tables.get((k0, k1))
+        if held is None:
+            col = (k0 + 1) * 3 + k1 + 1     # observation_index = cell · 9 + col
+            by_cell = [road.EXPERT_TABLE_ARRAY.reshape(-1, 9)[:, col]]
+            by_cell += [self.policies[name].table.reshape(-1, 9)[:, col] for name in ("bc", "dagger")]
+            cells = len(by_cell[0])
+            n = CFG.live_cars
+            shift = road.E_SENSE * (2 * road.PSI_SENSE + 1) + road.PSI_SENSE
+            offset = np.repeat([cells + shift, 2 * cells + shift], n)
+            table = np.concatenate(by_cell)
+            held = self._tables[(k0, k1)] = (table, np.concatenate([table[:cells]] * 3), offset)
+        return held
+
     def state(self) -> dict:
-        eps, h, half = self.p["epsilon"], self.h, len(self.cost) // 2
+        eps, h = self.p["epsilon"], self.h
+        n = len(self.cost) // 2
         return {"h": h, "epsilon": eps, "max_horizon": self.p["max_horizon"],
                 "bc_bound": round(min(eps * h * h, h), 4), "dagger_bound": round(eps * h, 4),
-                "bc_cost": round(float(self.cost[:half].mean()), 4),
-                "dagger_cost": round(float(self.cost[half:].mean()), 4)}
+                "bc_cost": round(self._totals[0] / n, 4),
+                "dagger_cost": round(self._totals[1] / n, 4)}
 
     @property
     def done(self) -> bool:

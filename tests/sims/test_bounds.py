@@ -103,3 +103,30 @@ def test_evaluate_accepts_up_to_2000_episodes(sim):
         sim.command("evaluate", {"episodes": 2001})
     data = sim.command("evaluate", {"episodes": 2000, "max_horizon": 20, "epsilon": 0.01})
     assert data["episodes"] == 2000
+
+
+@pytest.mark.parametrize("seed, epsilon, later", [(0, 0.002, 0.2), (1, 0.05, 0.001),
+                                                  (2, 0.2, 0.2), (3, 0.001, 0.05)])
+def test_the_live_step_is_the_vectorised_fleet_step(sim, seed, epsilon, later):
+    """``BoundsSim.step`` looks the policies up by curvature: driving ``fleet_step`` (the
+    vectorised road functions) with the same seed gives the same cars, costs and frames at
+    every step, also after ε moves mid-run."""
+    sim.reset({"epsilon": epsilon, "max_horizon": 400}, seed)
+    rng = np.random.default_rng(seed)
+    n2 = 2 * bounds.CFG.live_cars
+    E, Psi, cost = np.zeros(n2, np.int64), np.zeros(n2, np.int64), np.zeros(n2, np.int64)
+    eps = epsilon
+    while not sim.done:
+        if sim.h == 150:
+            sim.set_params({"epsilon": later})
+            eps = later
+        h = sim.h
+        frame = sim.step()
+        E, Psi, paid = bounds.fleet_step(sim.policies, E, Psi, h, eps, rng)
+        cost += paid
+        assert np.array_equal(sim.E, E) and np.array_equal(sim.Psi, Psi), f"step {h + 1}"
+        assert np.array_equal(sim.cost, cost)
+        half = n2 // 2
+        assert frame["bc_cost"] == round(float(cost[:half].mean()), 4)
+        assert frame["dagger_cost"] == round(float(cost[half:].mean()), 4)
+    assert sim.h == 400 and cost[: n2 // 2].sum() > 0
