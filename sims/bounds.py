@@ -203,7 +203,8 @@ class BoundsSim(Sim):
         policy's block, and the sensors' saturation shift)."""
         key = (id(self.policies["bc"]), id(self.policies["dagger"]))
         if getattr(self, "_tables_key", None) != key:
-            self._tables_key, self._tables = key, {}
+            self._tables_key = key
+            self._tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         held = self._tables.get((k0, k1))
         if held is None:
             col = (k0 + 1) * 3 + k1 + 1     # observation_index = cell · 9 + col
