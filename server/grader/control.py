@@ -34,6 +34,8 @@ class Exit:
         self.event = threading.Event()
         self.status: int | None = None
         self.cpu: float | None = None
+        self.faults: int | None = None
+        """minor page faults (copy-on-write mostly): what a child's CPU mostly goes to"""
 
 
 class Forked(NamedTuple):
@@ -92,6 +94,7 @@ class ZygoteClient:
                         slot = self.exits.pop(msg["pid"], None)
                     if slot is not None:
                         slot.status, slot.cpu = msg["status"], msg["cpu"]
+                        slot.faults = msg.get("faults")
                         slot.event.set()
                     continue
                 with self.lock:

@@ -72,6 +72,7 @@ class Session:
             self._release_slot()
             raise
         self._forked, hello = ready
+        self._reader = protocol.FrameReader(self._forked.resp_r)  # nothing follows the hello unasked
         try:
             self.layers = {k: bool(v) for k, v in dict(hello.get("layers", {})).items()}
             self.layer_errors = dict(hello.get("errors", {}))
@@ -159,10 +160,8 @@ class Session:
         return [o if o is not None else (False, self._dead) for o in outcomes]
 
     def _check_live(self) -> None:
-        if self._dead is not None:
-            raise self._dead
-        if self._forked is None:
-            raise RuntimeError("use the session as a context manager: with grader.session(code) as child")
+        if self._dead is not None or self._forked is None:
+            raise self._dead or RuntimeError("use the session as a context manager: with grader.session(code) as child")
 
     def _request(self, name: str, args: tuple, kwargs: dict) -> tuple[bytes, int]:
         """One call's request, and the size its reply may have (as large as the call warrants;
@@ -231,8 +230,7 @@ class Session:
     def _read(self, value_cap: int) -> Any:
         assert self._forked is not None  # only after a request went to the live child
         try:
-            data = protocol.read_frame(self._forked.resp_r, value_cap + self._limits.frame_overhead,
-                                       self._deadline)
+            data = self._reader.read_frame(value_cap + self._limits.frame_overhead, self._deadline)
         except protocol.Timeout:
             self._killed_for_wall = True
             self._die(StudentCodeError(
@@ -438,8 +436,9 @@ class Grader:
         forked = self._zygote_fork()
         try:
             os.set_blocking(forked.req_w, False)
+            os.set_blocking(forked.resp_r, False)   # every read has a deadline (FrameReader)
             try:
-                hello = protocol.loads(protocol.read_frame(forked.resp_r, self.limits.frame_bytes, deadline))
+                hello = protocol.loads(protocol.FrameReader(forked.resp_r).read_frame(self.limits.frame_bytes, deadline))
             except protocol.Timeout:
                 raise SandboxUnavailable("the sandboxed child did not start in time") from None
             except (protocol.ProtocolError, protocol.Closed, OSError):

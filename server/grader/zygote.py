@@ -12,14 +12,17 @@ Control channel (SOCK_SEQPACKET, one JSON message per packet):
   zygote -> parent  {"op": "ready", "pid", "vm_size", "threads", "landlock_abi"}
                     {"op": "forked", "id", "pid"} + fds [pidfd, request write end, result read end]
                     {"op": "fork_failed", "id", "error"}
-                    {"op": "exited", "pid", "status", "cpu"}   (wait4 status, rusage CPU seconds)
+                    {"op": "exited", "pid", "status", "cpu", "faults"}   (wait4 status, rusage
+                                                  CPU seconds and minor page faults)
 """
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import json
 import os
+import random
 import select
 import signal
 import socket
@@ -46,6 +49,10 @@ PRELOAD = [
     "encodings.latin_1", "encodings.ascii", "encodings.utf_16", "encodings.utf_32",
     "encodings.idna", "encodings.unicode_escape", "encodings.raw_unicode_escape",
 ]
+
+
+_libc_fork = ctypes.CDLL(None, use_errno=True).fork
+_libc_fork.restype = ctypes.c_int
 
 
 def _preload() -> None:
@@ -154,7 +161,23 @@ def _reap(ctrl: socket.socket) -> None:
         if pid == 0:
             return
         _send(ctrl, {"op": "exited", "pid": pid, "status": status,
-                     "cpu": usage.ru_utime + usage.ru_stime})
+                     "cpu": usage.ru_utime + usage.ru_stime, "faults": usage.ru_minflt})
+
+
+def _fork_process() -> int:
+    """fork(2) through libc, without CPython's after-fork hooks in the child.
+
+    ``os.fork`` runs, in every child, the interpreter's re-initialisation and the hooks that
+    modules registered (threading rebuilds its bookkeeping, random reseeds): some 200 pages
+    the child writes to, each a copy-on-write fault (~8 µs here) -- a tenth of a child's CPU.
+    None of it is needed in a child of this single-threaded process (no other thread's locks
+    or state to repair, and the thread's identity is unchanged); the one hook whose effect
+    student code could observe, random's reseeding, is done by the child itself."""
+    pid = _libc_fork()
+    if pid < 0:
+        e = ctypes.get_errno()
+        raise OSError(e, os.strerror(e))
+    return pid
 
 
 def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
@@ -165,7 +188,7 @@ def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
         _send(ctrl, {"op": "fork_failed", "id": req_id, "error": str(e)})
         return
     try:
-        pid = os.fork()
+        pid = _fork_process()
     except OSError as e:
         for fd in (req_r, req_w, resp_r, resp_w):
             os.close(fd)
@@ -173,6 +196,7 @@ def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
         return
     if pid == 0:  # the child: never return into the zygote's loop
         try:
+            random.seed()  # what os.fork's hook would have done (see _fork_process)
             ctrl.detach()  # the fd is closed by layers; the object must not close a reused number
             child_module.run(req_r, resp_w, limits, empty_root)
         finally:

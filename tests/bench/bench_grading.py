@@ -169,48 +169,104 @@ def start_server(runner: str, data_dir: str) -> tuple[subprocess.Popen, str]:
 
 # ---- the clients -----------------------------------------------------------------------------
 
+class Connection:
+    """One keep-alive HTTP/1.1 connection, as lean as a load generator should be: the clients
+    share the server's two cores, and a full HTTP client library costs as much CPU per POST
+    as a good part of the grading it measures (httpx ~4 ms here; this ~0.2 ms)."""
+
+    def __init__(self, host: str, port: int):
+        self.host, self.port = host, port
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def post(self, path: str, body: bytes, token: str) -> tuple[int, dict]:
+        if self.writer is None or self.writer.is_closing():
+            self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+        assert self.reader is not None
+        self.writer.write(
+            f"POST {path} HTTP/1.1\r\nHost: {self.host}:{self.port}\r\nAuthorization: Bearer "
+            f"{token}\r\nContent-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n"
+            .encode() + body)
+        head = await self.reader.readuntil(b"\r\n\r\n")
+        lines = head.decode("latin-1").split("\r\n")
+        status = int(lines[0].split()[1])
+        headers = dict(line.split(": ", 1) for line in lines[1:] if ": " in line)
+        length = int({k.lower(): v for k, v in headers.items()}.get("content-length", 0))
+        data = await self.reader.readexactly(length)
+        if {k.lower(): v for k, v in headers.items()}.get("connection", "").lower() == "close":
+            self.writer.close()
+        return status, json.loads(data) if data else {}
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def tree_cpu(pid: int) -> float:
+    """CPU seconds of ``pid`` and every process below it, the exited ones included (a
+    zygote's reaped children count in its cutime)."""
+    total = 0.0
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        total += sum(int(x) for x in fields[11:15]) / os.sysconf("SC_CLK_TCK")
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            children = [int(c) for c in f.read().split()]
+    except OSError:
+        return total
+    return total + sum(tree_cpu(c) for c in children)
+
+
 async def run_clients(base: str, lab: str, code: str, clients: int, per_client: int,
-                      warmup: int = 2, rate: float = 0.0) -> dict:
+                      warmup: int = 2, rate: float = 0.0, server_pid: int | None = None) -> dict:
     """``rate`` > 0 paces each client to that many submissions a second (a student-like
     think time; a late answer sends the next one at once); 0 = back to back (saturation)."""
     import httpx
-    limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4)
-    async with httpx.AsyncClient(base_url=base, timeout=60, limits=limits) as http:
+    async with httpx.AsyncClient(base_url=base, timeout=60) as http:
         tokens = []
         for i in range(clients):
             r = await http.post("/api/students", json={"name": f"bench-{i}"})
             tokens.append(r.json()["token"])
-        latencies: list[float] = []
-        server_times: list[float] = []
-        failures: dict[int, int] = {}
+    host, port = base.removeprefix("http://").rsplit(":", 1)
+    body = json.dumps({"code": code}).encode()
+    latencies: list[float] = []
+    server_times: list[float] = []
+    failures: dict[int, int] = {}
 
-        async def client(token: str) -> None:
-            headers = {"Authorization": f"Bearer {token}"}
-            # stagger the paced clients so they don't all fire on the same tick
-            start = time.perf_counter() + (random.random() / rate if rate else 0.0)
+    async def client(token: str) -> None:
+        conn = Connection(host, int(port))
+        # stagger the paced clients so they don't all fire on the same tick
+        start = time.perf_counter() + (random.random() / rate if rate else 0.0)
+        try:
             for k in range(warmup + per_client):
                 if rate:
                     await asyncio.sleep(max(0.0, start + k / rate - time.perf_counter()))
                 t0 = time.perf_counter()
-                r = await http.post(f"/api/labs/{lab}/submissions", json={"code": code},
-                                    headers=headers)
+                status, reply = await conn.post(f"/api/labs/{lab}/submissions", body, token)
                 dt = time.perf_counter() - t0
-                if r.status_code != 201 or r.json()["score"] != r.json()["max_score"]:
-                    failures[r.status_code] = failures.get(r.status_code, 0) + 1
+                if status != 201 or reply["score"] != reply["max_score"]:
+                    failures[status] = failures.get(status, 0) + 1
                     continue
                 if k >= warmup:
                     latencies.append(dt)
-                    server_times.append(r.json()["execution_time"])
+                    server_times.append(reply["execution_time"])
+        finally:
+            conn.close()
 
-        t0 = time.perf_counter()
-        await asyncio.gather(*(client(t) for t in tokens))
-        wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cpu0, server0 = time.process_time(), tree_cpu(server_pid) if server_pid else 0.0
+    await asyncio.gather(*(client(t) for t in tokens))
+    wall = time.perf_counter() - t0
+    client_cpu = time.process_time() - cpu0
+    server_cpu = tree_cpu(server_pid) - server0 if server_pid else float("nan")
+    posts = len(latencies) + sum(failures.values()) + clients * warmup
     latencies.sort()
     server_times.sort()
     pct = lambda xs, q: 1e3 * xs[min(len(xs) - 1, int(q * (len(xs) - 1)))] if xs else float("nan")
     return {"n": len(latencies), "p50_ms": pct(latencies, 0.5), "p99_ms": pct(latencies, 0.99),
             "grading_p50_ms": pct(server_times, 0.5), "per_s": len(latencies) / wall,
-            "failures": failures}
+            "failures": failures, "client_cpu_ms": 1e3 * client_cpu / max(1, posts),
+            "server_cpu_ms": 1e3 * server_cpu / max(1, posts)}
 
 
 def bench(runner: str, args, code: str, per_client: int) -> dict:
@@ -218,7 +274,7 @@ def bench(runner: str, args, code: str, per_client: int) -> dict:
         proc, base = start_server(runner, data_dir)
         try:
             return asyncio.run(run_clients(base, args.lab, code, args.clients, per_client,
-                                           rate=args.rate))
+                                           rate=args.rate, server_pid=proc.pid))
         finally:
             proc.terminate()
             try:
@@ -256,6 +312,8 @@ def main() -> None:
         print(f"  {names[runner]:30s} n={r['n']:4d}  p50 {r['p50_ms']:7.1f} ms  p99 {r['p99_ms']:7.1f} ms  "
               f"{r['per_s']:6.1f} /s  (grading itself p50 {r['grading_p50_ms']:.1f} ms)"
               + (f"  failures {r['failures']}" if r["failures"] else ""), flush=True)
+        print(f"  {'':30s} CPU per POST: server {r['server_cpu_ms']:.1f} ms (with its zygote and "
+              f"children), client {r['client_cpu_ms']:.1f} ms", flush=True)
     if "sandbox" in rows and "fresh" in rows:
         ratio = rows["fresh"]["p50_ms"] / rows["sandbox"]["p50_ms"]
         tput = rows["sandbox"]["per_s"] / rows["fresh"]["per_s"]
