@@ -26,6 +26,7 @@ the sampler and the step count alone: the same settings give the same numbers in
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -123,6 +124,71 @@ def train_models(cfg: DenoiseConfig = CFG, progress: ProgressFn = no_progress) -
             "density": [round(float(v), 4) for v in kde(a, grid, cfg.kde_bandwidth)],
             "grid": [round(float(v), 4) for v in grid],
             "train_seconds": round(time.perf_counter() - t0, 2)}
+
+
+# ---- the live batch: ``ddpm.denoise_step`` with its constants worked out once ------------------
+
+class LiveSteps:
+    """The reverse steps of one live batch: ``ddpm.denoise_step`` (the ε-network, then
+    ``Schedule.ddpm_step`` or ``ddim_step``) with every per-step scalar worked out once per
+    batch and the arrays updated in place — the same operations on the same values in the
+    same order, so the same numbers (a test checks it), at a fraction of the numpy calls."""
+
+    def __init__(self, net: ddpm.NumpyEpsNet, schedule: ddpm.Schedule, timesteps: np.ndarray,
+                 sampler: str):
+        if sampler not in ddpm.SAMPLERS:
+            raise ValueError(f"sampler must be one of {ddpm.SAMPLERS}, got {sampler!r}")
+        assert net.c == 0, "the live batch has no conditioning"
+        self.sampler, self.clip = sampler, schedule.clip_sample
+        self.w_x = net.W_x[0] if net.d == 1 else None      # x (n, 1) @ W_x is x · W_x[0]
+        self.W_x, self.layers = net.W_x, list(zip(net.Ws[1:], net.bs[1:]))
+        ts = [int(t) for t in timesteps]
+        self.steps = []
+        for i, t in enumerate(ts):
+            prev_t = ts[i + 1] if i + 1 < len(ts) else -1
+            ab_t, ab_p = schedule._abar(t), schedule._abar(prev_t)
+            if sampler == "ddpm":                            # Schedule.ddpm_step's scalars
+                alpha_t = ab_t / ab_p
+                beta_t = 1 - alpha_t
+                coef = ((math.sqrt(ab_p) * beta_t / (1 - ab_t)),
+                        (math.sqrt(alpha_t) * (1 - ab_p) / (1 - ab_t)),
+                        math.sqrt(max((1 - ab_p) / (1 - ab_t) * beta_t, 1e-20)) if t > 0 else None)
+            else:                                            # Schedule.ddim_step's
+                coef = (math.sqrt(ab_p), math.sqrt(1 - ab_p), None)
+            self.steps.append((net.first_bias[t], math.sqrt(1 - ab_t), math.sqrt(ab_t), coef))
+
+    def __call__(self, k: int, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """x_t → x_prev at the batch's step ``k`` (x (n, d) float64, not changed)."""
+        first_bias, s_eps, s_ab, (c0, c1, sd) = self.steps[k]
+        h = x * self.w_x if self.w_x is not None else x @ self.W_x
+        h += first_bias                                      # NumpyEpsNet.__call__
+        for W, b in self.layers:
+            g = h * 0.5
+            np.tanh(g, out=g)
+            g *= 0.5
+            g += 0.5
+            g *= h
+            h = g @ W
+            h += b
+        eps = h                                              # ε̂ (n, d)
+        x0 = eps * s_eps                                     # Schedule.predict_x0
+        np.subtract(x, x0, out=x0)
+        x0 /= s_ab
+        np.maximum(x0, -self.clip, out=x0)
+        np.minimum(x0, self.clip, out=x0)
+        if self.sampler == "ddim":                           # √ᾱ_p·x̂0 + √(1−ᾱ_p)·ε̂
+            x0 *= c0
+            eps *= c1
+            x0 += eps
+            return x0
+        x0 *= c0                                             # the posterior mean ...
+        x0 += c1 * x
+        if sd is None:
+            return x0
+        z = rng.standard_normal(np.shape(x))                 # ... plus fixed_small noise
+        z *= sd
+        x0 += z
+        return x0
 
 
 # ---- the sim --------------------------------------------------------------------------------
@@ -229,6 +295,9 @@ class DenoiseSim(Sim):
         self.batch += 1
         self.sampler = self.p["sampler"]
         self.timesteps = self.schedule.set_timesteps(self.p["steps"])
+        self.live = LiveSteps(self.net, self.schedule, self.timesteps, self.sampler)
+        self.noise_levels = [round(math.sqrt(1 - float(self.schedule.alphas_cumprod[int(t)])), 4)
+                             for t in self.timesteps]
         self.x = self.rng.standard_normal((self.p["count"], 1))   # (count, 1) x_T
         self.k = 0               # reverse steps taken in this batch
         self.hold = 0
@@ -243,10 +312,7 @@ class DenoiseSim(Sim):
             if self.hold >= HOLD_FRAMES:
                 self._drop()
             return self.state()
-        t = int(self.timesteps[self.k])
-        prev_t = int(self.timesteps[self.k + 1]) if self.k + 1 < len(self.timesteps) else -1
-        self.x = ddpm.denoise_step(self.net, self.schedule, self.x, t, prev_t, None,
-                                   self.sampler, self.rng)
+        self.x = self.live(self.k, self.x, self.rng)   # ddpm.denoise_step, precomputed
         self.k += 1
         if self.landed:
             for key, v in landing_counts(self.x[:, 0], self.cfg).items():
@@ -255,12 +321,12 @@ class DenoiseSim(Sim):
         return self.state()
 
     def state(self) -> dict:
-        t = int(self.timesteps[self.k]) if not self.landed else -1
+        landed = self.landed
         return {
-            "candidates": np.round(self.x[:, 0], 4).tolist(),
-            "step": self.k, "steps": len(self.timesteps), "t": t,
-            "noise_level": round(float(np.sqrt(1 - self.schedule.alphas_cumprod[t])), 4)
-            if t >= 0 else 0.0,
+            "candidates": self.x[:, 0].round(4).tolist(),
+            "step": self.k, "steps": len(self.timesteps),
+            "t": -1 if landed else int(self.timesteps[self.k]),
+            "noise_level": 0.0 if landed else self.noise_levels[self.k],
             "landed": self.landed, "batch": self.batch, "sampler": self.sampler,
             "tally": dict(self.tally),
         }

@@ -111,3 +111,46 @@ def test_sample_command_drops_fresh_noise_with_new_params(sim):
     with pytest.raises(CommandError):
         sim.command("sample", {"steps": 0})
 
+
+
+def _reference_batches(sim, params: dict, seed: int, batches: int):
+    """The live episode as ``ddpm.denoise_step`` draws it (a batch at x_T from the episode's
+    generator, then every reverse step): x after every step, batch after batch."""
+    from sims.learn import ddpm
+    rng = np.random.default_rng(seed)
+    for _ in range(batches):
+        ts = sim.schedule.set_timesteps(params["steps"])
+        x = rng.standard_normal((params["count"], 1))
+        for i, t in enumerate(ts):
+            prev_t = int(ts[i + 1]) if i + 1 < len(ts) else -1
+            x = ddpm.denoise_step(sim.net, sim.schedule, x, int(t), prev_t, None,
+                                  params["sampler"], rng)
+            yield x, int(ts[i + 1]) if i + 1 < len(ts) else -1
+
+
+@pytest.mark.parametrize("params, seed", [({"sampler": "ddpm", "steps": 100, "count": 24}, 0),
+                                          ({"sampler": "ddpm", "steps": 7, "count": 3}, 1),
+                                          ({"sampler": "ddim", "steps": 10, "count": 24}, 2),
+                                          ({"sampler": "ddim", "steps": 100, "count": 64}, 3)])
+def test_the_live_step_is_ddpms_denoise_step(sim, params, seed):
+    """The live batch's steps (``LiveSteps``: the scalars worked out once, arrays updated in
+    place) give exactly the candidates of ``ddpm.denoise_step``, step by step, over two
+    batches and the pause between them; the frame's timestep and noise level agree too."""
+    sim.reset(params, seed)
+    expected = _reference_batches(sim, params, seed, batches=2)
+    steps = compared = 0
+    while sim.batch <= 2 and steps < 2 * (params["steps"] + HOLD_FRAMES):
+        frame = sim.step()
+        steps += 1
+        if frame["landed"] and frame["step"] == params["steps"] and sim.hold:
+            continue                                   # resting: nothing denoised
+        if frame["step"] == 0:
+            continue                                   # a fresh batch just dropped
+        x, t = next(expected)
+        assert np.array_equal(sim.x, x), f"step {steps}"
+        assert frame["candidates"] == np.round(x[:, 0], 4).tolist()
+        assert frame["t"] == t
+        abar = sim.schedule.alphas_cumprod[t]
+        assert frame["noise_level"] == (round(float(np.sqrt(1 - abar)), 4) if t >= 0 else 0.0)
+        compared += 1
+    assert compared == 2 * params["steps"] and next(expected, None) is None
