@@ -137,6 +137,14 @@ def serve(port: int, data_dir: str, runner: str) -> None:
                 yield state
 
         app.router.lifespan_context = lifespan
+    import signal
+    import threading
+
+    def thread_names(*_):  # SIGUSR1: which thread is which, for CPU per thread from /proc
+        with open(Path(data_dir) / "threads.json", "w") as f:
+            json.dump({t.native_id: t.name for t in threading.enumerate()}, f)
+
+    signal.signal(signal.SIGUSR1, thread_names)
     uvicorn.run(app, host="127.0.0.1", port=port, log_level="warning", access_log=False)
 
 

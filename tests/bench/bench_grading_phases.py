@@ -1,37 +1,41 @@
-"""Benchmark (not a test): where the time of one graded submission goes, phase by phase.
+"""Benchmark (not a test): where the CPU of one graded submission goes, phase by phase.
 
     .venv/bin/python tests/bench/bench_grading_phases.py [--runs 60] [--lab mean-vs-mode]
 
-One submission at a time (no contention of its own), the real sandboxed grader with no warm
-children (so fork and confinement are on the path and measurable), the lab's real hidden
-tests, the real SQLite storage. Per phase: median wall milliseconds, and where known the CPU
-it burns and in which process. The phases:
+CPU time, not wall time, is what decides throughput on two shared cores, so every row is CPU
+milliseconds per submission, in the process that spends it:
 
-  zygote fork      parent asks, the zygote forks, pidfd + pipe ends come back (parent wall)
-  confine + hello  the child applies every layer and says hello (child-reported per layer)
-  vet (/proc)      the parent re-checks the child's layers from outside
-  load code        send the code, the child compiles and runs it, replies
-  hidden tests     the lab's tests: calls, replies decoded, the parent's numpy work
-  close + reap     SIGKILL, fds closed; the zygote reaps (child exit CPU from rusage)
-  result JSON      LabResult → JSON (what is stored and what the HTTP reply carries)
-  SQLite commit    one Submission row, synchronous=FULL (as served) and NORMAL (WAL)
-  HTTP             POST → 201 through uvicorn minus the grading (in-process runner)
+* the sandbox (one submission at a time, the real grader with no warm children, so fork and
+  confinement are on the path; the lab's real hidden tests): the trusted parent's grading
+  thread per phase (``thread_time``), the child per phase (its own ``process_time`` at the
+  hello, after loading and after its last answer; the rest, to its exit, from the zygote's
+  rusage, with its page faults), the zygote (fork and reap, from /proc);
+* the HTTP path: the real server (uvicorn, as served) with the in-process runner, and the CPU
+  of each of its threads per POST: the event loop (HTTP, routing, JSON), the worker threads
+  that run the token lookup, the grading threads (admission, queue, the driver without a
+  sandbox) and the result writer (the SQLite commit);
+* the admission and fair queue alone (LabService, a job that does nothing).
 
-The machine is shared: figures are medians over --runs, and relative sizes matter most.
+The machine is shared: the figures are medians (sandbox) or means (HTTP) over --runs; the
+load average is printed beside them.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import signal
 import statistics
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-REF_CODE = [""]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "bench"))
+TICK = os.sysconf("SC_CLK_TCK")
 
 
 def med(xs) -> float:
@@ -41,161 +45,167 @@ def med(xs) -> float:
 def proc_cpu(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def profile_sandbox(lab, runs: int) -> dict:
-    from server.grader import Grader
+def profile_sandbox(lab, code: str, runs: int) -> dict:
+    from server.grader import Grader, sandbox
     from server.labs import driver
 
     grader = Grader(warm_children=0)
     grader.start()
     if not grader.status()["available"]:
         sys.exit(f"grader unavailable: {grader.status()['reason']}")
-    phases = {k: [] for k in ("fork", "hello", "vet", "load", "tests", "close", "total")}
-    layer_ms: dict[str, list[float]] = {}
-    child_cpu, parent_cpu = [], []
-    zpid = grader.zygote_info["pid"]
-    orig_fork, orig_vet = grader._zygote_fork, grader._vet_child
-    marks: dict[str, float] = {}
+    rows: dict[str, list[float]] = {}
+    mark: dict = {}
 
-    def timed_fork():
-        t = time.perf_counter()
-        f = orig_fork()
-        marks["forked"] = time.perf_counter()
-        marks["fork"] = marks["forked"] - t
-        return f
+    def add(name: str, value: float) -> None:
+        rows.setdefault(name, []).append(value)
 
-    def timed_vet(pid, layers, errors):
-        marks["hello"] = time.perf_counter() - marks["forked"]
-        t = time.perf_counter()
+    orig_fork, orig_vet, orig_ready = grader._zygote_fork, grader._vet_child, grader._ready_child
+
+    def fork():
+        t = time.thread_time()
+        forked = orig_fork()
+        mark["fork"] = time.thread_time() - t
+        mark["forked"] = time.thread_time()
+        return forked
+
+    def vet(pid, layers, errors):
+        mark["hello"] = time.thread_time() - mark["forked"]
+        t = time.thread_time()
         orig_vet(pid, layers, errors)
-        marks["vet"] = time.perf_counter() - t
+        mark["vet"] = time.thread_time() - t
 
-    orig_ready = grader._ready_child
-
-    def timed_ready(deadline, vet=True):
+    def ready(deadline, vet=True):
         forked, hello = orig_ready(deadline, vet=vet)
-        marks["timings_ms"] = dict(hello.get("timings_ms") or {})
+        mark["child_hello_cpu"] = hello.get("cpu", 0.0)
+        mark["exit"] = forked.exit
         return forked, hello
 
-    grader._zygote_fork, grader._vet_child, grader._ready_child = timed_fork, timed_vet, timed_ready
-    code = REF_CODE[0]
+    grader._zygote_fork, grader._vet_child, grader._ready_child = fork, vet, ready
+    orig_reply = sandbox.Session._reply
+
+    def reply(self, what, cap):
+        r = orig_reply(self, what, cap)
+        mark.setdefault("replies", []).append(r.get("cpu", 0.0))
+        return r
+
+    sandbox.Session._reply = reply  # type: ignore[method-assign]
 
     class Runner:
         limits = grader.limits
 
-        def __init__(self):
-            self.session_obj = None
-
-        def session(self, code):
-            outer = self
-
+        def session(self, source):
             class Timed:
                 def __enter__(self_inner):
-                    t = time.perf_counter()
-                    outer.s = grader.session(code)
-                    child = outer.s.__enter__()
-                    marks["enter"] = time.perf_counter() - t
-                    marks["tests0"] = time.perf_counter()
+                    t = time.thread_time()
+                    self_inner.s = grader.session(source)
+                    child = self_inner.s.__enter__()
+                    mark["enter"] = time.thread_time() - t
+                    mark["tests0"] = time.thread_time()
                     return child
 
                 def __exit__(self_inner, *exc):
-                    marks["tests"] = time.perf_counter() - marks["tests0"]
-                    t = time.perf_counter()
-                    forked = outer.s._forked
-                    outer.s.__exit__(*exc)
-                    marks["close"] = time.perf_counter() - t
-                    if forked is not None:
-                        forked.exit.event.wait(2)
-                        marks["child_cpu"] = forked.exit.cpu or 0.0
+                    mark["tests"] = time.thread_time() - mark["tests0"]
+                    mark["decode"] = self_inner.s.decode_seconds
+                    t = time.thread_time()
+                    self_inner.s.__exit__(*exc)
+                    mark["close"] = time.thread_time() - t
             return Timed()
 
+    zpid = grader.zygote_info["pid"]
     runner = Runner()
+    z0 = 0.0
     for i in range(runs + 5):
-        z0, p0, t0 = proc_cpu(zpid), time.process_time(), time.perf_counter()
+        if i == 5:
+            z0, p0 = proc_cpu(zpid), time.process_time()
+        mark.clear()
+        t = time.thread_time()
         result = driver.grade(lab, code, runner, seed=i)
-        total = time.perf_counter() - t0
+        total = time.thread_time() - t
         assert result.score == result.max_score, result
+        slot = mark["exit"]
+        slot.event.wait(2)
         if i < 5:
             continue
-        phases["fork"].append(marks["fork"])
-        phases["hello"].append(marks["hello"])
-        phases["vet"].append(marks["vet"])
-        phases["load"].append(marks["enter"] - marks["fork"] - marks["hello"] - marks["vet"])
-        phases["tests"].append(marks["tests"])
-        phases["close"].append(marks["close"])
-        phases["total"].append(total)
-        child_cpu.append(marks.get("child_cpu", 0.0))
-        parent_cpu.append(time.process_time() - p0)
-        phases.setdefault("zygote_cpu", []).append(proc_cpu(zpid) - z0)
-        for name, ms in marks.get("timings_ms", {}).items():
-            layer_ms.setdefault(name, []).append(ms / 1e3)
+        replies = mark.get("replies", [0.0])
+        add("parent: zygote fork request", mark["fork"])
+        add("parent: waiting for the hello", mark["hello"])
+        add("parent: vet the child (/proc)", mark["vet"])
+        add("parent: send code, read load reply", mark["enter"] - mark["fork"] - mark["hello"] - mark["vet"])
+        add("parent: hidden tests (checks + calls)", mark["tests"] - mark["decode"])
+        add("parent: reply decoding", mark["decode"])
+        add("parent: close (kill, fds, CPU read)", mark["close"])
+        add("parent: result (LabResult, feedback)", total - mark["enter"] - mark["tests"] - mark["close"])
+        add("child: fork return + confinement", mark["child_hello_cpu"])
+        add("child: load code", replies[0] - mark["child_hello_cpu"])
+        add("child: calls", replies[-1] - replies[0])
+        add("child: exit (after its last answer)", (slot.cpu or 0.0) - replies[-1])
+        rows.setdefault("child faults", []).append((slot.faults or 0) / 1e3)
+        rows.setdefault("child total", []).append(slot.cpu or 0.0)
+    time.sleep(0.3)
+    zygote = (proc_cpu(zpid) - z0) / runs
+    parent_process = (time.process_time() - p0) / runs
     grader.stop()
-    return {"phases": phases, "child_cpu": child_cpu, "parent_cpu": parent_cpu, "layers": layer_ms}
+    return {"rows": rows, "zygote": zygote, "parent_process": parent_process}
 
 
-def profile_storage(lab, runs: int) -> dict:
-    from server.db import Database, Submission
-    from server.labs import driver
-    from tests.labs.fake_runner import FakeRunner
-
-    result = driver.grade(lab, REF_CODE[0], FakeRunner(), seed=1)
-    out = {"json": [], "FULL": [], "NORMAL": []}
-    for _ in range(runs):
-        t = time.perf_counter()
-        data = result.model_dump(mode="json")
-        result.model_dump_json()
-        out["json"].append(time.perf_counter() - t)
-    with tempfile.TemporaryDirectory() as d:
-        for sync in ("FULL", "NORMAL"):
-            db = Database(f"sqlite:///{d}/{sync}.db")
-            db.init()
-            with db.session() as s:
-                from server.db import Student
-                s.add(Student(id="bench", name="b", token_hash=sync))
-                s.commit()
-            for i in range(runs):
-                with db.session() as s:
-                    s.connection().exec_driver_sql(f"PRAGMA synchronous={sync}")
-                    t = time.perf_counter()
-                    s.add(Submission(id=f"{sync}{i}", lab_id=lab.id, student_id="bench",
-                                     code=REF_CODE[0], status="graded", score=1,
-                                     max_score=1, result=data, created_at=result.created_at))
-                    s.commit()
-                    out[sync].append(time.perf_counter() - t)
-            db.engine.dispose()
-    return out
-
-
-def profile_http(lab, runs: int) -> dict:
-    """POST → 201 against the real server (uvicorn in a subprocess, as served) whose runner
-    is in-process: what HTTP, auth, admission, the queue hand-off and storage add."""
+def profile_http(lab, code: str, runs: int) -> dict:
+    """POSTs against the real server with the in-process runner; CPU per thread per POST."""
     import httpx
 
-    sys.path.insert(0, str(ROOT / "tests" / "bench"))
     from bench_grading import start_server
 
-    out = {"post": [], "grading": []}
+    def threads(pid: int, names: dict) -> Counter:
+        out: Counter = Counter()
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            try:
+                with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            name = names.get(tid, "other")
+            name = name.rstrip("0123456789").rstrip("-_ ") or name
+            out[name] += (int(fields[11]) + int(fields[12])) / TICK
+        return out
+
     with tempfile.TemporaryDirectory() as d:
         proc, base = start_server("inproc", d)
         try:
             with httpx.Client(base_url=base, timeout=30) as c:
                 token = c.post("/api/students", json={"name": "b"}).json()["token"]
                 h = {"Authorization": f"Bearer {token}"}
-                for i in range(runs + 3):
-                    t = time.perf_counter()
-                    r = c.post(f"/api/labs/{lab.id}/submissions", json={"code": REF_CODE[0]},
-                               headers=h)
-                    dt = time.perf_counter() - t
+                for _ in range(5):
+                    assert c.post(f"/api/labs/{lab.id}/submissions", json={"code": code},
+                                  headers=h).status_code == 201
+                os.kill(proc.pid, signal.SIGUSR1)
+                time.sleep(0.5)
+                names = {str(k): v for k, v in json.loads((Path(d) / "threads.json").read_text()).items()}
+                before = threads(proc.pid, names)
+                for _ in range(runs):
+                    r = c.post(f"/api/labs/{lab.id}/submissions", json={"code": code}, headers=h)
                     assert r.status_code == 201, r.text
-                    if i >= 3:
-                        out["post"].append(dt)
-                        out["grading"].append(r.json()["execution_time"])
+                time.sleep(0.3)
+                after = threads(proc.pid, names)
         finally:
             proc.terminate()
             proc.wait(10)
-    return out
+    return {k: (after[k] - before[k]) / runs for k in after}
+
+
+def profile_admission(runs: int) -> float:
+    from server.labs.service import LabService
+
+    service = LabService(1_000_000, per_address=10_000, student_seconds=1e9, address_seconds=1e9)
+    t = time.process_time()
+    for i in range(runs):
+        admission = service.admit(f"s{i % 50}")
+        service.submit(admission, int).result()
+        admission.release()
+    cpu = (time.process_time() - t) / runs
+    service.shutdown()
+    return cpu
 
 
 def main() -> None:
@@ -207,37 +217,30 @@ def main() -> None:
     reg = Registry()
     reg.load_all()
     lab = reg.get(args.lab)
-    REF_CODE[0] = (ROOT / "labs" / args.lab / "reference.py").read_text()
+    code = (ROOT / "labs" / args.lab / "reference.py").read_text()
+    load0 = os.getloadavg()[0]
+    sb = profile_sandbox(lab, code, args.runs)
+    http = profile_http(lab, code, args.runs)
+    admission = profile_admission(max(200, args.runs))
     print(f"lab {args.lab} · {args.runs} submissions one at a time · load average "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (a shared machine)")
-    sb = profile_sandbox(lab, args.runs)
-    st = profile_storage(lab, args.runs)
-    ht = profile_http(lab, args.runs)
-    p = sb["phases"]
-    http_only = [a - b for a, b in zip(ht["post"], ht["grading"])]
-    rows = [
-        ("zygote fork (round trip)", med(p["fork"]), "parent + zygote"),
-        ("confine + hello", med(p["hello"]), "child"),
-        ("vet (/proc)", med(p["vet"]), "parent"),
-        ("load code", med(p["load"]), "child"),
-        ("hidden tests (calls + decode)", med(p["tests"]), "parent + child"),
-        ("close (kill, fds)", med(p["close"]), "parent; exit in kernel"),
-        ("result JSON", med(st["json"]), "parent"),
-        ("SQLite commit, FULL", med(st["FULL"]), "parent (fsync)"),
-        ("SQLite commit, NORMAL", med(st["NORMAL"]), "parent"),
-        ("HTTP, auth, queue, storage", med(http_only), "server (uvicorn, as served)"),
-    ]
-    print(f"\n  {'phase':34s} {'wall p50':>9s}   where")
-    for name, ms, where in rows:
-        print(f"  {name:34s} {ms:7.2f} ms   {where}")
-    print(f"  {'grade() total (sandbox)':34s} {med(p['total']):7.2f} ms")
-    print(f"\n  CPU per submission: parent {med(sb['parent_cpu']):.2f} ms (all threads) · child "
-          f"{med(sb['child_cpu']):.2f} ms (rusage, includes its exit) · zygote "
-          f"{med(p['zygote_cpu']):.2f} ms (fork + reap; clock ticks of 10 ms, a mean of "
-          f"{1e3 * statistics.mean(p['zygote_cpu']):.2f} ms)")
-    if sb["layers"]:
-        worst = sorted(((med(v), k) for k, v in sb["layers"].items()), reverse=True)[:6]
-        print("  slowest layers (child-reported): " + ", ".join(f"{k} {v:.2f} ms" for v, k in worst))
+          f"{load0:.1f} → {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (a shared machine)")
+    print(f"\n  {'CPU per submission':44s} {'ms':>7s}")
+    child = sb["rows"]
+    for name, values in child.items():
+        if name == "child faults":
+            print(f"  {'child: minor page faults (thousands)':44s} {med(values) / 1e3:7.3f}")
+        elif name == "child total":
+            print(f"  {'child: total (rusage, to its exit)':44s} {med(values):7.2f}")
+        else:
+            print(f"  {name:44s} {med(values):7.2f}")
+    print(f"  {'zygote: fork + reap (mean)':44s} {1e3 * sb['zygote']:7.2f}")
+    print(f"  {'grading process, all threads (mean)':44s} {1e3 * sb['parent_process']:7.2f}")
+    print("  HTTP path (in-process runner), per POST:")
+    for name, cpu in sorted(http.items(), key=lambda kv: -kv[1]):
+        if cpu > 0.00005:
+            print(f"    {name:42s} {1e3 * cpu:7.2f}")
+    print(f"    {'all threads':42s} {1e3 * sum(http.values()):7.2f}")
+    print(f"  {'admission + fair queue (LabService alone)':44s} {1e3 * admission:7.2f}")
 
 
 if __name__ == "__main__":
