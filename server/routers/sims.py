@@ -5,17 +5,20 @@ from collections import Counter
 from typing import TypedDict, cast
 
 from fastapi import APIRouter, Request, WebSocket
+from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
 from .. import protocol as P
-from ..auth import student_for_token
-from ..db import SimRun, utcnow
+from ..auth import hash_token
+from ..db import SimRun, Student, utcnow
 from ..sessions import Phase, SimSession
 
 router = APIRouter(tags=["sims"])
 log = logging.getLogger("lecture.sims")
 #: runs are counted in memory and written together this often, off the way to the first frame
 RUN_FLUSH_S = 1.0
+#: sockets' tokens arriving within this many seconds are looked up in one query
+LOOKUP_BATCH_S = 0.02
 
 
 @router.get("/api/sims", response_model=list[P.SimManifest], response_model_exclude_none=True)
@@ -81,6 +84,61 @@ def run_recorder(state) -> RunRecorder:
     return recorder
 
 
+class StudentLookup:
+    """Whose sockets these are: tokens asked for within ``every`` seconds are looked up
+    together, in one query on a worker thread — a class connecting at once costs a few
+    queries, not a database session per socket beside the handshakes."""
+
+    def __init__(self, db, every: float = LOOKUP_BATCH_S):
+        self.db = db
+        self.every = every
+        self.pending: dict[str, list[asyncio.Future]] = {}   # token digest → waiters
+        self._task: asyncio.Task | None = None
+
+    def student_id(self, token: str) -> asyncio.Future:
+        """A future of the id of the student ``token`` belongs to (None if nobody's)."""
+        fut = asyncio.get_running_loop().create_future()
+        if not token or len(token) > 256:
+            fut.set_result(None)
+            return fut
+        self.pending.setdefault(hash_token(token), []).append(fut)
+        if self._task is None or self._task.done():
+            self._task = asyncio.ensure_future(self._flush_later())
+        return fut
+
+    async def _flush_later(self) -> None:
+        await asyncio.sleep(self.every)
+        batch, self.pending = self.pending, {}
+        try:
+            found = await run_in_threadpool(_students_by_digest, self.db, list(batch))
+        except Exception as e:   # the waiters log it; the sockets go on without a student
+            for waiters in batch.values():
+                for fut in waiters:
+                    if not fut.done():
+                        fut.set_exception(e)
+            return
+        for digest, waiters in batch.items():
+            for fut in waiters:
+                if not fut.done():
+                    fut.set_result(found.get(digest))
+
+
+def _students_by_digest(db, digests: list[str]) -> dict[str, str]:
+    """token digest → student id, for the digests that belong to a student."""
+    with db.session() as s:
+        rows = s.execute(select(Student.id, Student.token_hash)
+                         .where(Student.token_hash.in_(digests))).all()
+    return {digest: sid for sid, digest in rows}
+
+
+def student_lookup(state) -> StudentLookup:
+    """The app's one ``StudentLookup`` (``app.state.student_lookup``), made on first use."""
+    lookup = getattr(state, "student_lookup", None)
+    if lookup is None:
+        lookup = state.student_lookup = StudentLookup(state.db)
+    return lookup
+
+
 class LiveEntry(TypedDict):
     """One open sim socket, as the instructor's live panel reads it."""
     sim: str
@@ -125,7 +183,7 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
     entry: LiveEntry = {"sim": sim_id, "student": None, "since": time.time(), "running": False}
     # whose socket this is matters only for the live panel and the run counts: looked up
     # beside the handshake, never before it (a class opening together waits on no database)
-    lookup = asyncio.ensure_future(run_in_threadpool(_lookup, state.db, token)) if token else None
+    lookup = student_lookup(state).student_id(token) if token else None
 
     def known(task: asyncio.Future) -> None:
         if not task.cancelled() and task.exception() is None:
@@ -153,13 +211,6 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
     try:
         await session.serve()
     finally:
+        # the lookup is left to finish: the runs of a socket closed meanwhile still count
         state.live_sessions.pop(id(session), None)
-        if lookup is not None and not lookup.done():
-            lookup.cancel()
 
-
-def _lookup(db, token: str) -> str | None:
-    """The id of the student a token belongs to, or None."""
-    with db.session() as s:
-        student = student_for_token(s, token)
-        return student.id if student else None
