@@ -8,7 +8,10 @@ is migrated in place and keeps its data). A model change needs a new revision th
 from __future__ import annotations
 
 import os
+import re
 import secrets
+import sqlite3
+import threading
 from datetime import datetime, timezone
 from typing import Any, AsyncIterator
 
@@ -104,6 +107,8 @@ POOL_SIZE = int(os.environ.get("LECTURE_DB_POOL_SIZE", "20"))
 POOL_OVERFLOW = int(os.environ.get("LECTURE_DB_POOL_OVERFLOW", "-1"))
 #: SQLite connections each process keeps open (more are opened when needed, never waited for)
 SQLITE_POOL_SIZE = int(os.environ.get("LECTURE_SQLITE_POOL_SIZE", "16"))
+#: how long a SQLite writer waits for the database before a clear 503
+SQLITE_BUSY_SECONDS = 30.0
 #: the advisory lock (any fixed number) held while one process migrates a shared database
 MIGRATION_LOCK = 7_243_001
 
@@ -125,6 +130,97 @@ def check_url(url: str) -> str:
     return url
 
 
+# ---- SQLite: the writers of one process take turns in line, not by SQLite's polling -------
+#
+# SQLite lets one connection write at a time; the others get ``SQLITE_BUSY`` and its busy handler
+# retries them after growing sleeps (1, 2, 5 … 100 ms), in no order. Under a class — a hundred
+# commits a second, each holding the lock for its fsync — that polling let some writers wait
+# seconds while the lock stood free between commits. Here a writer first takes a
+# ``threading.Lock`` of the process (woken the moment the previous writer commits), then writes;
+# SQLite's own lock, and its busy timeout, still guard against other processes.
+#
+# The lock is taken before a connection's first INSERT / UPDATE / DELETE / REPLACE (the
+# statements after which :mod:`sqlite3` holds a transaction open) and given back when the
+# transaction ends: commit, rollback, close, or a statement that left no transaction open.
+
+_WRITE = re.compile(r"\s*(INSERT|UPDATE|DELETE|REPLACE)\b", re.IGNORECASE)
+_BUSY = re.compile(r"\s*PRAGMA\s+busy_timeout\s*=\s*(\d+)", re.IGNORECASE)
+
+
+def connection_class(timeout: float) -> type[sqlite3.Connection]:
+    """A :class:`sqlite3.Connection` subclass whose connections share one write lock (pass as
+    ``factory=`` to ``sqlite3.connect``); a writer waits for it as long as SQLite's busy
+    timeout (``timeout`` seconds, or what a connection set with ``PRAGMA busy_timeout``)."""
+    lock = threading.Lock()
+
+    class Cursor(sqlite3.Cursor):
+        connection: "Connection"
+
+        def execute(self, sql: str, parameters: Any = (), /) -> Any:
+            conn = self.connection
+            conn._before(sql)
+            try:
+                return super().execute(sql, parameters)
+            finally:
+                conn._after()
+
+        def executemany(self, sql: str, seq_of_parameters: Any, /) -> Any:
+            conn = self.connection
+            conn._before(sql)
+            try:
+                return super().executemany(sql, seq_of_parameters)
+            finally:
+                conn._after()
+
+    class Connection(sqlite3.Connection):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self._holds = False
+            self._wait = timeout
+
+        def cursor(self, factory: Any = Cursor) -> Any:
+            return super().cursor(factory)
+
+        def _before(self, sql: str) -> None:
+            busy = _BUSY.match(sql)
+            if busy:
+                self._wait = int(busy.group(1)) / 1000
+            if not self._holds and _WRITE.match(sql):
+                if not lock.acquire(timeout=self._wait):
+                    raise sqlite3.OperationalError("database is locked (another writer of "
+                                                   "this process held it too long)")
+                self._holds = True
+
+        def _after(self) -> None:
+            if self._holds and not self.in_transaction:   # autocommit, or the write failed
+                self._release()
+
+        def _release(self) -> None:
+            if self._holds:
+                self._holds = False
+                lock.release()
+
+        def commit(self) -> None:
+            try:
+                super().commit()
+            finally:
+                self._after()
+
+        def rollback(self) -> None:
+            try:
+                super().rollback()
+            finally:
+                self._after()
+
+        def close(self) -> None:
+            try:
+                super().close()
+            finally:
+                self._release()
+
+    return Connection
+
+
 class Database:
     """The engine and session factory; ``init()`` migrates the schema to the newest revision."""
 
@@ -132,7 +228,8 @@ class Database:
         self.url = url
         kwargs: dict[str, Any] = {}
         if url.startswith("sqlite"):
-            kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}
+            kwargs["connect_args"] = {"check_same_thread": False, "timeout": SQLITE_BUSY_SECONDS,
+                                      "factory": connection_class(SQLITE_BUSY_SECONDS)}
             # Connections are kept (opening one costs its pragmas, and closing the last one
             # checkpoints and deletes the WAL: both per request without a pool), but the pool
             # has no limit: a request holds its connection across thread hops (dependencies

@@ -160,8 +160,10 @@ async def student(i: int, base: str, stats: Stats, args, course: dict, rng: rand
                   start_at: float) -> None:
     await asyncio.sleep(max(0.0, start_at - time.perf_counter()))
     transport = httpx.AsyncHTTPTransport(local_address=f"127.0.{1 + i // 250}.{2 + i % 250}")
+    # idle connections closed by the client (2 s) before the server does (5 s): a request sent
+    # just as the server closes its end would fail, as no browser's would
     async with httpx.AsyncClient(base_url=base, timeout=60, transport=transport,
-                                 limits=httpx.Limits(keepalive_expiry=5)) as c:
+                                 limits=httpx.Limits(keepalive_expiry=2)) as c:
         await stats.call(c, "GET / (page)", "GET", "/")
         body = {"name": f"Student {i}"} | ({"join_code": course["join"]} if course["join"] else {})
         r = await stats.call(c, "POST /api/students", "POST", "/api/students", json=body)
@@ -191,7 +193,7 @@ async def student(i: int, base: str, stats: Stats, args, course: dict, rng: rand
 
 
 async def instructor(base: str, stats: Stats, stop: asyncio.Event, every: float = 2.0) -> None:
-    async with httpx.AsyncClient(base_url=base, timeout=60, limits=httpx.Limits(keepalive_expiry=5),
+    async with httpx.AsyncClient(base_url=base, timeout=60, limits=httpx.Limits(keepalive_expiry=2),
                                  headers={"Authorization": f"Bearer {TOKEN}"}) as c:
         while not stop.is_set():
             for label, path in INSTRUCTOR_PATHS.items():
