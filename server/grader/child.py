@@ -88,6 +88,41 @@ def _student_traceback(exc: BaseException, limit_chars: int) -> str:
     return "\n".join(lines)[:limit_chars]
 
 
+REHEARSAL = """
+import math
+import numpy as np
+
+def f(values, x=0.5, *rest, **options):
+    a = np.asarray(values, dtype=float)
+    total = 0.0
+    for i, v in enumerate(a.tolist()):
+        if v > x and i % 2 == 0:
+            total += math.sqrt(abs(v))
+    near = float(a[np.argmin(np.abs(a - x))])
+    return float(np.mean(a)), float(np.min(np.abs(a - x))), near, f"{total:.3f}", [i for i in range(3)]
+"""
+
+
+def rehearse() -> None:
+    """Run in the zygote before any fork: walk the path every child takes (decode a request,
+    compile and run code, call it, encode and decode values) on our own sample code, so that
+    the interpreter's lazily built state -- the compiler's tables, the type attribute cache,
+    numpy's dispatch caches -- exists before the fork and is shared, rather than written page
+    by page (a copy-on-write fault each) in every child. Nothing of it is kept."""
+    import numpy as np
+
+    msg = protocol.loads(protocol.dumps({"op": "load", "code": REHEARSAL}))
+    namespace: dict = {"__name__": "submission", "__builtins__": builtins}
+    exec(compile(msg["code"], FILENAME, "exec", dont_inherit=True), namespace)
+    for args in ([np.linspace(-1.0, 1.0, 40)], [[0.1, 0.7, 0.9], 0.2]):
+        request = protocol.loads(protocol.dumps({"op": "call", "name": "f", "args": protocol.to_tree(args),
+                                                 "kwargs": {}, "reply_bytes": 1 << 14}))
+        value = namespace["f"](*protocol.from_tree(request["args"]), **protocol.from_tree(request["kwargs"]))
+        reply = protocol.dumps({"ok": True, "value": protocol.to_tree(value, max_items=1 << 13),
+                                "stdout": _CappedStdout(1 << 10).take(10), "cpu": time.process_time()})
+        protocol.from_tree(protocol.loads(reply).get("value"), 1 << 16, 1 << 10)
+
+
 def run(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> None:
     """Entry point in the freshly forked child. Never returns."""
     try:

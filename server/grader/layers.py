@@ -27,6 +27,7 @@ checks the important ones again from outside, through /proc). Order matters:
 
 from __future__ import annotations
 
+import _signal
 import ctypes
 import fcntl
 import os
@@ -38,6 +39,9 @@ import time
 from . import seccomp
 
 REQ_FD, RESP_FD = 3, 4
+_SIGCHLD, _SIGHUP, _SIGINT, _SIGTERM = (int(s) for s in (signal.SIGCHLD, signal.SIGHUP, signal.SIGINT,
+                                                          signal.SIGTERM))
+_SIG_DFL, _SIG_IGN = int(signal.SIG_DFL), int(signal.SIG_IGN)
 
 CLONE_NEWNS = 0x00020000
 CLONE_NEWUTS = 0x04000000
@@ -72,7 +76,9 @@ def landlock_abi() -> int:
     return max(int(v), 0)
 
 
-def _apply_landlock() -> int:
+def _landlock_ruleset() -> tuple[int, ctypes.Array, int]:
+    """(ABI, ruleset attribute, its size): every file-system right handled and none granted,
+    TCP bind/connect denied, abstract sockets and signals scoped."""
     abi = landlock_abi()
     if abi < 1:
         raise OSError(95, "Landlock is not available")
@@ -86,7 +92,11 @@ def _apply_landlock() -> int:
     net = 0b11 if abi >= 4 else 0  # BIND_TCP | CONNECT_TCP
     scoped = 0b11 if abi >= 6 else 0  # ABSTRACT_UNIX_SOCKET | SIGNAL
     attr = (ctypes.c_uint64 * 3)(fs, net, scoped)
-    size = 24 if abi >= 6 else (16 if abi >= 4 else 8)
+    return abi, attr, 24 if abi >= 6 else (16 if abi >= 4 else 8)
+
+
+def _apply_landlock() -> int:
+    abi, attr, size = _PREPARED.get("landlock") or _landlock_ruleset()
     fd = _libc.syscall(SYS_LANDLOCK_CREATE_RULESET, ctypes.byref(attr), ctypes.c_size_t(size), 0)
     _check(fd, "landlock_create_ruleset")
     try:
@@ -101,10 +111,17 @@ class _CapHeader(ctypes.Structure):
 
 
 def _drop_capabilities() -> None:
-    data = (ctypes.c_uint32 * 6)()  # two __user_cap_data_struct, all zero
-    _check(_libc.capset(ctypes.byref(_CapHeader(0x20080522, 0)), data), "capset")
+    header, data = _PREPARED.get("caps") or _capabilities_none()
+    _check(_libc.capset(ctypes.byref(header), data), "capset")
 
 
+def _capabilities_none() -> tuple[_CapHeader, ctypes.Array]:
+    return _CapHeader(0x20080522, 0), (ctypes.c_uint32 * 6)()  # two __user_cap_data_struct, all zero
+
+
+#: what prepare() builds once in the zygote (ctypes objects, the seccomp filter): a child that
+#: built them itself would write, and so copy, the pages of every object involved
+_PREPARED: dict = {}
 _TEMPLATE: list[bytes] = []
 
 
@@ -135,14 +152,25 @@ def enter_shared_namespaces(skip=()) -> list[str]:
 def prepare() -> None:
     """Called in the zygote before any fork: everything that can be computed once."""
     try:
-        _seccomp_template()
+        _PREPARED["seccomp"] = seccomp.Prepared(_seccomp_template())
     except OSError:
         pass  # no table for this architecture: the child reports seccomp missing
+    _PREPARED["caps"] = _capabilities_none()
+    try:
+        _PREPARED["landlock"] = _landlock_ruleset()
+    except OSError:
+        pass  # the child reports the layer missing
 
 
 def _vm_size() -> int:
-    with open("/proc/self/statm", "rb") as f:
-        return int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    fd = os.open("/proc/self/statm", os.O_RDONLY)  # not open(): fewer objects, fewer pages
+    try:
+        return int(os.read(fd, 128).split()[0]) * _PAGE_SIZE
+    finally:
+        os.close(fd)
+
+
+_PAGE_SIZE = os.sysconf("SC_PAGE_SIZE")
 
 
 def _setup_fds(req_fd: int, resp_fd: int) -> None:
@@ -207,13 +235,15 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
             errors[name] = f"{type(e).__name__}: {e}"
         timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
 
-    signal.set_wakeup_fd(-1)
-    for sig in (signal.SIGCHLD, signal.SIGHUP):
-        signal.signal(sig, signal.SIG_DFL)
+    # through _signal, with plain numbers: signal.signal converts to and from enums, whose
+    # machinery would be first touched (and its pages copied) here, in every child
+    _signal.set_wakeup_fd(-1)
+    for sig in (_SIGCHLD, _SIGHUP):
+        _signal.signal(sig, _SIG_DFL)
     # a service manager's SIGTERM to every process is for the server, which drains in-flight
     # grades first; the parent ends a child with SIGKILL (and so does the zygote's death)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
+    for sig in (_SIGINT, _SIGTERM):
+        _signal.signal(sig, _SIG_IGN)
 
     step("fds", lambda: _setup_fds(req_fd, resp_fd))
     step("setsid", os.setsid)
@@ -277,7 +307,9 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
     step("dumpable", lambda: _check(_libc.prctl(PR_SET_DUMPABLE, 0, 0, 0, 0), "prctl"))
     step("no_new_privs", lambda: _check(_libc.prctl(seccomp.PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), "prctl"))
     step("landlock", _apply_landlock)
-    step("seccomp", lambda: seccomp.install(_seccomp_template(), os.getpid()))
+    prepared = _PREPARED.get("seccomp")
+    step("seccomp", lambda: prepared.install(os.getpid()) if prepared is not None
+         else seccomp.install(_seccomp_template(), os.getpid()))
     layers_timings.clear()
     layers_timings.update(timings)
     return layers, errors

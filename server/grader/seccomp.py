@@ -217,3 +217,22 @@ def install(raw: bytes, pid: int | None = None) -> None:
     if _libc.prctl(PR_SET_SECCOMP, SECCOMP_MODE_FILTER, ctypes.byref(fprog), 0, 0) != 0:
         e = ctypes.get_errno()
         raise OSError(e, "PR_SET_SECCOMP: " + os.strerror(e))
+
+
+class Prepared:
+    """An assembled filter in a ctypes buffer, made in the zygote: a child only writes its
+    pid over the placeholders and loads it (no bytes, buffer or struct of its own to build)."""
+
+    def __init__(self, raw: bytes):
+        placeholder = struct.pack("<I", PID_PLACEHOLDER)
+        # the k field (bytes 4-7) of each 8-byte instruction
+        self.offsets = [i for i in range(4, len(raw), 8) if raw[i:i + 4] == placeholder]
+        self.buffer = ctypes.create_string_buffer(raw, len(raw))
+        self.fprog = _SockFprog(len(raw) // 8, ctypes.cast(self.buffer, ctypes.c_void_p))
+
+    def install(self, pid: int) -> None:
+        for offset in self.offsets:
+            struct.pack_into("<I", self.buffer, offset, pid)
+        if _libc.prctl(PR_SET_SECCOMP, SECCOMP_MODE_FILTER, ctypes.byref(self.fprog), 0, 0) != 0:
+            e = ctypes.get_errno()
+            raise OSError(e, "PR_SET_SECCOMP: " + os.strerror(e))

@@ -97,6 +97,11 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     from . import child, layers
 
     layers.prepare()
+    child.rehearse()
+    # The import system's cache of directory listings (thousands of strings) is no use to a
+    # child, which may import nothing new; freed in each child it would copy every page it
+    # sits on. Freed here, once (later imports here, if any, rebuild what they need).
+    sys.path_importer_cache.clear()
     gc.collect()
     gc.freeze()  # keep the collector away from pre-fork objects: fewer copy-on-write faults
 
