@@ -54,6 +54,13 @@ INSTRUCTOR_PATHS = {"GET /instructor (page)": "/instructor",
 #: frames a student watches of each sim run (about half a second at 30 fps)
 FRAMES = 15
 TARGET_MS = 200.0
+#: seconds a request may take before it counts as an error
+TIMEOUT = 60.0
+
+
+def host_port(base: str) -> tuple[str, int]:
+    host, _, port = base.removeprefix("http://").partition(":")
+    return host, int(port)
 
 
 def is_grading(label: str) -> bool:
@@ -65,6 +72,71 @@ def pct(xs: list[float], p: float) -> float:
     return xs[min(len(xs) - 1, int(round(p * (len(xs) - 1))))] if xs else float("nan")
 
 
+class Http:
+    """A small HTTP/1.1 keep-alive client over asyncio streams: one per simulated browser.
+
+    httpx costs milliseconds of CPU a request; 300 students in one process then measure the
+    client, not the server, on a shared 2-core machine. This costs a tenth of that. Like a
+    browser it drops a connection idle for ``IDLE`` seconds (before the server's 5 s)."""
+
+    IDLE = 2.0
+
+    def __init__(self, host: str, port: int, local: str | None = None) -> None:
+        self.host, self.port, self.local = host, port, local
+        self.headers: dict[str, str] = {}
+        self._conn: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+        self._used = 0.0
+
+    async def _connection(self) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        if self._conn is not None and time.monotonic() - self._used > self.IDLE:
+            await self.aclose()
+        if self._conn is None:
+            self._conn = await asyncio.open_connection(
+                self.host, self.port, local_addr=(self.local, 0) if self.local else None)
+        return self._conn
+
+    async def request(self, method: str, path: str, json_body: object = None,
+                      headers: dict[str, str] | None = None) -> tuple[int, dict[str, str], bytes]:
+        body = b"" if json_body is None else json.dumps(json_body).encode()
+        head = {"Host": f"{self.host}:{self.port}", "Accept": "*/*", **self.headers,
+                **(headers or {}), "Content-Length": str(len(body))}
+        if json_body is not None:
+            head["Content-Type"] = "application/json"
+        raw = (f"{method} {path} HTTP/1.1\r\n" + "".join(f"{k}: {v}\r\n" for k, v in head.items())
+               + "\r\n").encode() + body
+        reader, writer = await self._connection()
+        try:
+            writer.write(raw)
+            status_line = await reader.readline()
+            if not status_line:
+                raise ConnectionError("server disconnected without sending a response")
+            status = int(status_line.split()[1])
+            got: dict[str, str] = {}
+            while (line := await reader.readline()) not in (b"\r\n", b""):
+                k, _, v = line.decode("latin-1").partition(":")
+                got[k.strip().lower()] = v.strip()
+            if got.get("transfer-encoding") == "chunked":
+                data = b""
+                while (size := int((await reader.readline()).split(b";")[0], 16)):
+                    data += await reader.readexactly(size + 2)
+                    data = data[:-2]
+                await reader.readline()
+            else:
+                data = await reader.readexactly(int(got.get("content-length", "0")))
+        except BaseException:
+            await self.aclose()
+            raise
+        self._used = time.monotonic()
+        if got.get("connection") == "close":
+            await self.aclose()
+        return status, got, data
+
+    async def aclose(self) -> None:
+        if self._conn is not None:
+            self._conn[1].close()
+            self._conn = None
+
+
 class Stats:
     def __init__(self) -> None:
         self.times: dict[str, list[float]] = defaultdict(list)
@@ -74,17 +146,18 @@ class Stats:
     def add(self, label: str, seconds: float) -> None:
         self.times[label].append(seconds * 1000)
 
-    async def call(self, client: httpx.AsyncClient, label: str, method: str, path: str,
-                   ok=(200, 201), **kw) -> httpx.Response | None:
+    async def call(self, client: Http, label: str, method: str, path: str, ok=(200, 201),
+                   json_body: object = None, headers: dict[str, str] | None = None
+                   ) -> tuple[int, dict[str, str], bytes] | None:
         t0 = time.perf_counter()
         try:
-            r = await client.request(method, path, **kw)
-        except httpx.HTTPError as e:
+            r = await asyncio.wait_for(client.request(method, path, json_body, headers), TIMEOUT)
+        except (OSError, ValueError, asyncio.IncompleteReadError, asyncio.TimeoutError) as e:
             self.errors[label].append(f"{type(e).__name__}: {e}")
             return None
         self.add(label, time.perf_counter() - t0)
-        if r.status_code not in ok:
-            self.errors[label].append(f"{r.status_code}: {r.text[:160]}")
+        if r[0] not in ok:
+            self.errors[label].append(f"{r[0]}: {r[2][:160]!r}")
         return r
 
     def summary(self) -> dict[str, dict]:
@@ -142,34 +215,31 @@ async def sim_run(base: str, sim: str, token: str, stats: Stats) -> None:
         stats.errors["WS sim connect → ready"].append(f"{sim}: {e!r}"[:160])
 
 
-async def submit(c: httpx.AsyncClient, lab: str, code: str, stats: Stats) -> None:
+async def submit(c: Http, lab: str, code: str, stats: Stats) -> None:
     """A submission, sent again after Retry-After when refused (429: the grader's queue is full),
     as a student would; refusals are counted apart from errors."""
     label = f"POST submit {lab}"
     for _ in range(8):
         r = await stats.call(c, label, "POST", f"/api/labs/{lab}/submissions",
-                             json={"code": code}, ok=(201, 429))
-        if r is None or r.status_code != 429:
+                             json_body={"code": code}, ok=(201, 429))
+        if r is None or r[0] != 429:
             return
         stats.refused[label] += 1
-        await asyncio.sleep(float(r.headers.get("retry-after", "1")))
+        await asyncio.sleep(float(r[1].get("retry-after", "1")))
     stats.errors[label].append("refused 8 times")
 
 
 async def student(i: int, base: str, stats: Stats, args, course: dict, rng: random.Random,
                   start_at: float) -> None:
     await asyncio.sleep(max(0.0, start_at - time.perf_counter()))
-    transport = httpx.AsyncHTTPTransport(local_address=f"127.0.{1 + i // 250}.{2 + i % 250}")
-    # idle connections closed by the client (2 s) before the server does (5 s): a request sent
-    # just as the server closes its end would fail, as no browser's would
-    async with httpx.AsyncClient(base_url=base, timeout=60, transport=transport,
-                                 limits=httpx.Limits(keepalive_expiry=2)) as c:
+    c = Http(*host_port(base), local=f"127.0.{1 + i // 250}.{2 + i % 250}")
+    try:
         await stats.call(c, "GET / (page)", "GET", "/")
         body = {"name": f"Student {i}"} | ({"join_code": course["join"]} if course["join"] else {})
-        r = await stats.call(c, "POST /api/students", "POST", "/api/students", json=body)
-        if r is None or r.status_code != 201:
+        r = await stats.call(c, "POST /api/students", "POST", "/api/students", json_body=body)
+        if r is None or r[0] != 201:
             return
-        token = r.json()["token"]
+        token = json.loads(r[2])["token"]
         c.headers["Authorization"] = f"Bearer {token}"
         pause = lambda: asyncio.sleep(rng.uniform(0.05, 0.4))  # noqa: E731 - a fast reader
         for ch in course["chapters"]:
@@ -183,18 +253,21 @@ async def student(i: int, base: str, stats: Stats, args, course: dict, rng: rand
             quiz = course["quizzes"].get(ch["quiz"])
             if quiz:
                 await stats.call(c, "POST quiz answer", "POST", f"/api/quizzes/{quiz['id']}/answers",
-                                 json={"choice": rng.randrange(len(quiz["choices"]))})
+                                 json_body={"choice": rng.randrange(len(quiz["choices"]))})
                 await pause()
             lab = ch["lab"]
             if lab and lab in course["codes"]:
                 await stats.call(c, "GET /api/labs/{id}", "GET", f"/api/labs/{lab}")
                 await submit(c, lab, course["codes"][lab], stats)
         await stats.call(c, "GET /api/me", "GET", "/api/me")
+    finally:
+        await c.aclose()
 
 
 async def instructor(base: str, stats: Stats, stop: asyncio.Event, every: float = 2.0) -> None:
-    async with httpx.AsyncClient(base_url=base, timeout=60, limits=httpx.Limits(keepalive_expiry=2),
-                                 headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+    c = Http(*host_port(base))
+    c.headers["Authorization"] = f"Bearer {TOKEN}"
+    try:
         while not stop.is_set():
             for label, path in INSTRUCTOR_PATHS.items():
                 await stats.call(c, label, "GET", path)
@@ -202,17 +275,20 @@ async def instructor(base: str, stats: Stats, stop: asyncio.Event, every: float 
                 await asyncio.wait_for(stop.wait(), every)
             except asyncio.TimeoutError:
                 pass
+    finally:
+        await c.aclose()
 
 
 async def idle_baseline(base: str, course: dict, args, rounds: int = 15) -> Stats:
     """The same endpoints, one request at a time, on the otherwise idle server."""
     idle = Stats()
     ins = {"Authorization": f"Bearer {TOKEN}"}
-    async with httpx.AsyncClient(base_url=base, timeout=60) as c:
+    c = Http(*host_port(base))
+    try:
         body = {"name": "Baseline"} | ({"join_code": course["join"]} if course["join"] else {})
-        r = await idle.call(c, "POST /api/students", "POST", "/api/students", json=body)
-        assert r is not None and r.status_code == 201, r
-        token = r.json()["token"]
+        r = await idle.call(c, "POST /api/students", "POST", "/api/students", json_body=body)
+        assert r is not None and r[0] == 201, r
+        token = json.loads(r[2])["token"]
         h = {"Authorization": f"Bearer {token}"}
         ch = next(ch for ch in course["chapters"]
                   if set(ch["sims"]) - set(args.skip_sims) and ch["quiz"])
@@ -224,7 +300,7 @@ async def idle_baseline(base: str, course: dict, args, rounds: int = 15) -> Stat
             await idle.call(c, "GET /api/chapters/{id}", "GET", f"/api/chapters/{ch['id']}", headers=h)
             await idle.call(c, "GET /api/me", "GET", "/api/me", headers=h)
             await idle.call(c, "POST quiz answer", "POST", f"/api/quizzes/{quiz['id']}/answers",
-                            json={"choice": 0}, headers=h)
+                            json_body={"choice": 0}, headers=h)
             if args.sims:
                 sim = next(s for s in ch["sims"] if s not in args.skip_sims)
                 await sim_run(base, sim, token, idle)
@@ -235,6 +311,8 @@ async def idle_baseline(base: str, course: dict, args, rounds: int = 15) -> Stat
                 del c.headers["Authorization"]
             for label, path in INSTRUCTOR_PATHS.items():
                 await idle.call(c, label, "GET", path, headers=ins)
+    finally:
+        await c.aclose()
     return idle
 
 

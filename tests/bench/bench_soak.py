@@ -27,6 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sessions import PY, ROOT, free_port, start  # noqa: E402
 
 SIMS = ("road", "bounds", "rock", "wind", "denoise", "bench")
+#: students the submissions rotate over
+SUBMITTERS = 5
 
 
 def rss_kb(pid: int) -> int:
@@ -68,20 +70,31 @@ async def session(url: str, until: float, gaps: dict, out: dict) -> None:
 async def trickle(base: str, until: float, every: float, lat: list, out: dict) -> None:
     code = (ROOT / "labs" / "mean-vs-mode" / "reference.py").read_text()
     async with httpx.AsyncClient(base_url=base, timeout=60) as http:
-        tok = (await http.post("/api/students", json={"name": "soak"})).json()["token"]
-        headers = {"Authorization": f"Bearer {tok}"}
+        # a few students taking turns, so no one student's per-minute limits are what is measured
+        tokens = [(await http.post("/api/students", json={"name": f"soak {i}"})).json()["token"]
+                  for i in range(SUBMITTERS)]
+        k = 0
         while time.monotonic() < until:
             t = time.monotonic()
-            r = await http.post("/api/labs/mean-vs-mode/submissions", json={"code": code},
-                                headers=headers)
-            lat.append(time.monotonic() - t)
-            if r.status_code != 201:
+            try:
+                r = await http.post("/api/labs/mean-vs-mode/submissions", json={"code": code},
+                                    headers={"Authorization": f"Bearer {tokens[k % SUBMITTERS]}"})
+                status = r.status_code
+            except httpx.HTTPError:
+                status = 0
+            k += 1
+            if status == 201:
+                lat.append(time.monotonic() - t)
+            elif status == 429:
+                out["grading_refused"] += 1
+            else:
                 out["grading_errors"] += 1
             await asyncio.sleep(max(0.0, every - (time.monotonic() - t)))
 
 
 async def soak(port: int, pid: int, args) -> dict:
-    out = {"dropped": 0, "errors": [], "grading_errors": 0, "t0": time.monotonic()}
+    out = {"dropped": 0, "errors": [], "grading_errors": 0, "grading_refused": 0,
+           "t0": time.monotonic(), "load_start": os.getloadavg()[0]}
     until = out["t0"] + args.minutes * 60
     gaps: dict[int, list[float]] = {}
     lat: list[float] = []
@@ -94,6 +107,7 @@ async def soak(port: int, pid: int, args) -> dict:
     out["rss_start_kb"] = rss_kb(pid)
     await asyncio.gather(*tasks)
     out["rss_end_kb"] = rss_kb(pid)
+    out["load_end"] = os.getloadavg()[0]
     out["gap_p99_by_minute_ms"] = [round(q(gaps[m], 0.99), 1) for m in sorted(gaps)]
     out["gap_p99_ms"] = q([g for m in gaps.values() for g in m], 0.99)
     out["grading_p50_ms"], out["grading_p99_ms"] = q(lat, 0.5), q(lat, 0.99)
@@ -128,9 +142,11 @@ def main() -> None:
           f"{args.every:g} s, {args.minutes:g} min")
     print(f"  frame gap p99 {r['gap_p99_ms']:.1f} ms (per minute: {r['gap_p99_by_minute_ms']}) | "
           f"dropped {r['dropped']} | grading p50 {r['grading_p50_ms']:.0f} ms p99 "
-          f"{r['grading_p99_ms']:.0f} ms over {r['submissions']} ({r['grading_errors']} errors) | "
+          f"{r['grading_p99_ms']:.0f} ms over {r['submissions']} ({r['grading_errors']} errors, "
+          f"{r['grading_refused']} refused with 429) | "
           f"RSS {r['rss_start_kb'] / 1024:.0f} → {r['rss_end_kb'] / 1024:.0f} MB "
           f"({r['rss_growth_pct']:+.1f} %)")
+    print(f"  load average {r['load_start']:.1f} → {r['load_end']:.1f} on {os.cpu_count()} CPUs")
     for e in r["errors"][:3]:
         print("  error:", e)
     ok = r["dropped"] == 0 and r["rss_growth_pct"] < 10
