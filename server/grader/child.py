@@ -149,8 +149,7 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
     out_cap = limits.output_bytes
     reply_stdout = limits.stdout_reply_bytes
     msg_chars = limits.message_chars
-    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid(), "cpu": time.process_time(),
-           "timings_ms": {k: round(v * 1e3, 3) for k, v in layers.layers_timings.items()}})
+    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid(), "cpu": time.process_time()})
 
     stdout = _CappedStdout(out_cap)
     sys.stdout = sys.stderr = stdout

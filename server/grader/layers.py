@@ -34,7 +34,6 @@ import os
 import platform
 import resource
 import signal
-import time
 
 from . import seccomp
 
@@ -209,16 +208,10 @@ def _chroot_to_empty(empty_root: str) -> None:
     os.chdir("/")
 
 
-layers_timings: dict[str, float] = {}
-"""Seconds per step of the last apply(), sent to the parent with the hello (diagnostics only)."""
-
-
 def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dict, dict]:
     """Confine the calling (freshly forked, single-threaded) process. Returns (layers, errors)."""
     layers: dict[str, bool] = {}
     errors: dict[str, str] = {}
-
-    timings: dict[str, float] = {}
     skip = set(limits.get("skip_layers") or ())  # tests only: simulate a host without a layer
 
     def step(name, fn):
@@ -226,14 +219,12 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
             layers[name] = False
             errors[name] = "skipped (test switch)"
             return
-        t0 = time.perf_counter()
         try:
             fn()
             layers[name] = True
         except Exception as e:  # recorded; the parent decides whether to go on
             layers[name] = False
             errors[name] = f"{type(e).__name__}: {e}"
-        timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
 
     # through _signal, with plain numbers: signal.signal converts to and from enums, whose
     # machinery would be first touched (and its pages copied) here, in every child
@@ -310,6 +301,4 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
     prepared = _PREPARED.get("seccomp")
     step("seccomp", lambda: prepared.install(os.getpid()) if prepared is not None
          else seccomp.install(_seccomp_template(), os.getpid()))
-    layers_timings.clear()
-    layers_timings.update(timings)
     return layers, errors
