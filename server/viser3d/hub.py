@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import os
 import secrets
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -291,6 +292,8 @@ class ViserHub:
             if self._stopping.is_set():
                 return
             code = proc.wait()
+            if code == -signal.SIGTERM and self._stopping.wait(2.0):
+                return     # a service stop signals every process at once: this app is ending too
             log.error("the 3-D scene process %d ended unexpectedly (exit code %s)",
                       proc.popen.pid, code)
             with self._lock:
