@@ -131,14 +131,33 @@ async def one_session(url: str, seconds: float, fps: float, stats: dict) -> None
 
 
 async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
-                  tokens: list[str] | None = None, spread: float = 0.0) -> dict:
+                  tokens: list[str] | None = None, spread: float = 0.0, pid: int = 0) -> dict:
     per = [{"gaps": [], "first": [], "ready": [], "_seen": set(), "frames": 0, "bytes": 0,
             "total_bytes": 0, "dropped": 0, "errors": [], "params": params,
             "url": url + (("&" if "?" in url else "?") + f"token={tokens[i]}" if tokens else ""),
             "delay": spread * i / max(1, n)} for i in range(n)]
     t0 = time.perf_counter()
+    window: list[tuple[float, int]] = []
+
+    async def sample_cpu() -> None:
+        """The server's CPU seconds and the frames delivered once every session is running
+        (its first frame in, or dropped) and again before the first one stops: the steady
+        state's cost per frame."""
+        def mark() -> None:
+            window.append((cpu_seconds(pid) if pid else 0.0, sum(s["frames"] for s in per)))
+        while not all(s["first"] or s["dropped"] for s in per):
+            await asyncio.sleep(0.05)
+        mark()
+        started = time.perf_counter()
+        await asyncio.sleep(max(0.5, seconds - (started - t0) - 0.5))
+        mark()
+    sampler = asyncio.ensure_future(sample_cpu())
     await asyncio.gather(*(one_session(s["url"], seconds, fps, s) for s in per))
     wall = time.perf_counter() - t0
+    sampler.cancel()
+    steady = float("nan")
+    if pid and len(window) == 2 and window[1][1] > window[0][1]:
+        steady = (window[1][0] - window[0][0]) / (window[1][1] - window[0][1]) * 1e6
     gaps = sorted(g for s in per for g in s["gaps"])
     firsts = sorted(f for s in per for f in s["first"])
     readies = sorted(f for s in per for f in s["ready"])
@@ -148,7 +167,7 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
         return xs[min(len(xs) - 1, int(p * len(xs)))] * 1000 if xs else float("nan")
 
     return {"frames_per_s": sum(s["frames"] for s in per) / seconds, "wall_s": wall,
-            "seconds": seconds,
+            "seconds": seconds, "steady_cpu_us_per_frame": steady,
             "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
             "first_frame_p50_ms": q(firsts, 0.5), "first_frame_p99_ms": q(firsts, 0.99),
             "ready_p50_ms": q(readies, 0.5), "ready_p99_ms": q(readies, 0.99),
@@ -208,7 +227,8 @@ def report(name: str, r: dict, n: int, fps: float) -> None:
           f"p99 {r['first_frame_p99_ms']:.1f} ms | ready p50 {r['ready_p50_ms']:.0f} ms p99 "
           f"{r['ready_p99_ms']:.0f} ms | dropped {r['dropped']} | "
           f"{r['mean_frame_bytes']:.0f} B/frame (max {r['frame_bytes']}) | server CPU "
-          f"{r['cpu_us_per_frame']:.0f} µs/frame", flush=True)
+          f"{r['cpu_us_per_frame']:.0f} µs/frame overall, {r['steady_cpu_us_per_frame']:.0f} "
+          "running", flush=True)
     for e in r["errors"]:
         print("        error:", e)
 
@@ -258,7 +278,7 @@ def main() -> None:
             sim = measured(server, lambda: asyncio.run(measure(
                 f"ws://127.0.0.1:{port}/ws/sims/{args.sim}?frames={args.frames}",
                 args.sessions, args.seconds, args.fps, params, tokens,
-                spread=1.0 if args.class_at_once else 0.0)))
+                spread=1.0 if args.class_at_once else 0.0, pid=server.pid)))
         finally:
             server.terminate()
             server.wait()
@@ -271,7 +291,7 @@ def main() -> None:
         try:
             base = measured(bare, lambda: asyncio.run(measure(
                 f"ws://127.0.0.1:{bare_port}/ws/bare", args.sessions, args.seconds, args.fps, {},
-                spread=1.0 if args.class_at_once else 0.0)))
+                spread=1.0 if args.class_at_once else 0.0, pid=bare.pid)))
         finally:
             bare.terminate()
             bare.wait()
