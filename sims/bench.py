@@ -2,9 +2,10 @@
 every step; seven learned policies drive it.
 
 Two demonstrators drove the lane without noise, one always taking the left fork, one the right.
-From those demonstrations (and, for the DAgger variants, from states their own driving reached,
-labelled by a queried demonstrator) every method learns a policy; the lane below never asks
-which method is driving. What emerges (``evaluate`` measures it):
+From those demonstrations (for the chunk learners, also from states a little off the demonstrated
+path, where both demonstrators were asked; for the DAgger variants, from states their own driving
+reached, labelled by a queried demonstrator) every method learns a policy; the lane below never
+asks which method is driving. What emerges (``evaluate`` measures it):
 
 * BC (an MSE steering regressor on the clean demos) never saw a car off the line, so nothing
   brings it back after a skid: it drifts out of the lane, and where the branches are still close
@@ -14,11 +15,12 @@ which method is driving. What emerges (``evaluate`` measures it):
   labels are "hard left" and "hard right" at the same states: their mean is straight ahead,
   into the rock.
 * BC over chunks (the same MSE, but over chunks of future positions followed by the car's
-  position servo, re-planned every few steps) stays in the lane without recovery data — the
-  servo tracks the plan back after each skid — yet its chunk is the mean of the two forks:
-  straight into the rock. Chunks plus tracking cure the drift, not the averaging.
-* Diffusion (a DDPM over the same chunks, the same servo) draws a fresh sample per chunk and
-  lands on one fork or the other: generative modelling cures the averaging.
+  position servo, re-planned every few steps) stays in the lane — the servo tracks the plan back
+  after each skid, and it does so trained on the clean runs alone — yet where the car is still
+  in the middle of the lane its data holds both forks, and its chunk is their mean: straight into
+  the rock. Chunks plus tracking cure the drift, not the averaging.
+* Diffusion (a DDPM over the same chunks and data, the same servo) draws a fresh sample per
+  chunk and lands on one fork or the other: generative modelling cures the averaging.
 * Extras: a 2-component mixture density net and an ACT-style CVAE over the same chunks, and a
   diffusion policy trained on DAgger-relabelled chunks.
 """

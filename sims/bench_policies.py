@@ -10,8 +10,10 @@ Two kinds of policy drive the same car through the same ``drive`` loop:
   sampler of a DDPM ε-network (``diffusion``, ``diffusion_dagger``).
 
 Nothing here knows which method it is training beyond the model it fits and the data it
-fits on: BC and the generative policies see only the clean demonstrations, the two DAgger
-variants also the states their own driving reached, labelled by a queried demonstrator.
+fits on: BC sees only the clean demonstrations (perceived with a little noise); the chunk
+learners (BC over chunks and the generative policies) the demonstrated states moved a little
+off the path and labelled by both demonstrators (``asked_both``); the two DAgger variants also
+the states their own driving reached, labelled by a queried demonstrator.
 """
 from __future__ import annotations
 
@@ -110,6 +112,22 @@ def jitter(obs: np.ndarray, rng: np.random.Generator, copies: int, cfg: "TrainCo
     out[:, 0] += cfg.jitter_e * rng.standard_normal(len(out))
     out[:, 1] += 4 * cfg.jitter_psi * rng.standard_normal(len(out))
     return out
+
+
+def asked_both(states: np.ndarray, rng: np.random.Generator, cfg: "TrainConfig"):
+    """The chunk learners' data, DART-style (Laskey et al. 2017): ``jitter_copies`` copies of
+    the demonstrated states (N, 3), each moved off the path by the same noise as ``jitter``
+    (offset ``jitter_e``, heading ``jitter_psi``), and every one labelled by *both*
+    demonstrators with the chunk each would drive from there. Where the car is still in the
+    middle of the lane the data says "from here, one went left and one went right"; once it is
+    out on one side, both answers are that side's (``bench_world.chunk_labeller``).
+    Returns observations (2·copies·N, 7) and chunks (2·copies·N, H)."""
+    S = np.tile(states, (cfg.jitter_copies, 1))
+    S[:, 1] += cfg.jitter_e * rng.standard_normal(len(S))
+    S[:, 2] += cfg.jitter_psi * rng.standard_normal(len(S))
+    S = np.concatenate([S, S])
+    sides = bw.chunk_labeller(np.repeat([1.0, -1.0], len(S) // 2), S[:, 0], S[:, 1])
+    return bw.observe(*S.T), bw.expert_chunk(sides, *S.T)
 
 
 def random_demonstrator(rng):
@@ -246,12 +264,16 @@ class TrainConfig:
     """cars driven per DAgger round (noise spread over 0–0.15)"""
     mdn: MDNConfig = MDNConfig()
     cvae: CVAEConfig = CVAEConfig()
-    eps: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=2000)
-    eps_round: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=800)
+    eps: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=8000)
+    """trained to convergence: at 2000 steps its samples still ignored much of the car's
+    offset (from a car well out on the right branch, one chunk in ten went left)"""
+    eps_round: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=2000)
     """the diffusion learner retrained inside each diffusion+DAgger round"""
     chunk_dagger_rounds: int = 3
     jitter_e: float = 0.1
-    """std of the perception noise on the lateral offset (lane units) in training observations"""
+    """std of the noise on the lateral offset (lane units): the steering learners perceive the
+    clean demonstrations with it (``jitter``); the chunk learners are shown demonstrated states
+    moved off the path by it, labelled by both demonstrators (``asked_both``)"""
     jitter_psi: float = 0.03
     """... and on the heading (rad)"""
     jitter_copies: int = 8
@@ -259,6 +281,13 @@ class TrainConfig:
     ddim_steps: int = 8
     n_exec: int = 8
     """steps of a chunk executed before re-planning (T_a)"""
+
+
+def train_chunk_regressor(obs: np.ndarray, chunks: np.ndarray, cfg: TrainConfig) -> dict:
+    """BC over chunks: MSE regression obs (N, 7) → chunk (N, H); a ``models`` entry."""
+    net = mlp(bw.OBS_DIM, bw.CHUNK_H, 64, 2, seed=0)
+    fit(net, obs, chunks, cfg.bc_chunks)
+    return {"kind": "chunk_mse", "layers": to_weights(net)}
 
 
 def _beta(rounds):
@@ -282,8 +311,6 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     rng = np.random.default_rng(0)
     S, sides = demonstrations()                                           # (N, 3), (N,)
     U = bw.expert_steer(sides, *S.T)                                      # (N,) steering labels
-    O = bw.observe(*S.T)                                                  # (N, 8)
-    C = bw.expert_chunk(sides, *S.T)                                      # (N, H) position chunks
     models = {}
 
     # BC is DAgger's round 0; DAgger then aggregates states its own driving reached.
@@ -300,11 +327,9 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
                        demos=(S, U), beta_fn=_beta(cfg.dagger_rounds), rng=rng, on_round=on_round)
     models["dagger"] = {"kind": "steer", "layers": to_weights(policy.model)}
 
-    Oj, Cj = jitter(O, rng, cfg.jitter_copies, cfg), np.tile(C, (cfg.jitter_copies, 1))
+    Oj, Cj = asked_both(S, rng, cfg)                      # the chunk learners' (obs, chunks)
     tell("bc_chunks")
-    net = mlp(bw.OBS_DIM, bw.CHUNK_H, 64, 2, seed=0)
-    fit(net, Oj, Cj, cfg.bc_chunks)
-    models["bc_chunks"] = {"kind": "chunk_mse", "layers": to_weights(net)}
+    models["bc_chunks"] = train_chunk_regressor(Oj, Cj, cfg)
     tell("gmm")
     models["gmm"] = {"kind": "gmm", "weights": train_mdn(Oj, Cj, cfg.mdn)}
     tell("cvae")
@@ -313,17 +338,10 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
     eps = ddpm.train_eps_net(Cj, Oj, cfg.eps, progress=lambda i, n: tell("diffusion", i / n))
     models["diffusion"] = {"kind": "diffusion", "weights": eps}
 
-    # Diffusion + DAgger: the diffusion policy drives, a queried demonstrator labels the states
-    # with the chunk of positions it would drive from there; retrain on the aggregate. Asked
-    # once the branches have begun to split, it takes the branch the car already leans
-    # toward (before that, either demonstrator at random, as for DAgger).
+    # Diffusion + DAgger: the diffusion policy drives, a queried demonstrator (either one at
+    # random, as for DAgger, answering as for every chunk learner: ``chunk_labeller``) labels
+    # the states with the chunk of positions it would drive from there; retrain on the aggregate.
     data = (Oj, Cj)
-    split_x = bw.W0.rock_x - bw.W0.fork_in[0]
-
-    def chunk_query(st):
-        lean = np.where(st[:, 1] >= bw.centre(st[:, 0]), 1.0, -1.0)
-        return np.where(st[:, 0] >= split_x, lean, query(len(st)))
-
     rounds = cfg.chunk_dagger_rounds
 
     def collect_round(learner, b, i):
@@ -333,7 +351,8 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
         pol = MixedChunkPolicy(diffusion_policy(learner, cfg.ddim_steps, cfg.n_exec), b)
         noise = rng.uniform(0.0, 0.15, cfg.dagger_episodes)
         st = drive(pol, cfg.dagger_episodes, noise, int(rng.integers(2**31)), record=True).states
-        return (jitter(bw.observe(*st.T), rng, 1, cfg), bw.expert_chunk(chunk_query(st), *st.T))
+        labeller = bw.chunk_labeller(query(len(st)), st[:, 0], st[:, 1])
+        return (jitter(bw.observe(*st.T), rng, 1, cfg), bw.expert_chunk(labeller, *st.T))
 
     def refit(new, learner, i):
         nonlocal data

@@ -37,6 +37,9 @@ class World:
     """a step's sideways skid is noise × skid × N(0, 1) lane units"""
     servo_gain: float = 1.5
     """the servo's feedback: heading correction (rad) per unit of lateral error"""
+    undecided: float = 0.25
+    """the middle half of the lane, |e| < this (half of W), where the chunk learners' labels
+    still come from either demonstrator (``chunk_labeller``)"""
     max_steps: int = 260
     """an episode that has not reached the end by then counts as a failure"""
 
@@ -195,6 +198,16 @@ def demonstrator_side(side, x, y, w: World = W0):
     from the rock's leading edge on, the side the car is on (it cannot cross the rock there)."""
     committed = x >= w.rock_x - w.rock_r
     return np.where(committed, np.where(y >= centre(x), 1.0, -1.0), side)
+
+
+def chunk_labeller(side, x, y, w: World = W0):
+    """Whose chunk labels a state for the chunk learners, when demonstrator ``side`` is asked:
+    that demonstrator while the car is in the middle half of the lane (|e| < ``undecided``),
+    where either fork is an easy reach; the one whose fork is on the car's side once the car
+    is farther out. A policy that draws a fresh chunk every few steps is so never shown a chunk
+    that cuts back across the lane from a car already out on one side."""
+    e = y - centre(x)
+    return np.where(np.abs(e) >= w.undecided, np.where(e >= 0, 1.0, -1.0), side)
 
 
 def expert_steer(side, x, y, theta, w: World = W0):

@@ -1,7 +1,7 @@
 """The imitation bench (chapter 8): BC drifts, DAgger stays in the lane but averages the fork
-into the rock, diffusion stays in the lane and picks a fork; BC over the same chunks and servo
-keeps the lane too, and averages the fork where nothing breaks the tie; the extras behave as
-their nature says. Statistics over 200 seeded episodes at the default noise 0.08 (and at 0 and
+into the rock, diffusion stays in the lane and picks a fork; BC over the same chunks, data and
+servo keeps the lane too, and averages the fork into the rock; the extras behave as their
+nature says. Statistics over 200 seeded episodes at the default noise 0.08 (and at 0 and
 the slider's top where said), two seeds each."""
 from __future__ import annotations
 
@@ -58,11 +58,21 @@ def test_chunks_tracked_by_the_servo_keep_the_lane_without_recovery_data(results
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="SPEC v2 §6 asks bc_chunks to hit the rock in ≥ 50 % at "
-                   "noise 0.08; on this bench a skid breaks the regressor's tie (it is conditioned "
-                   "on the car's offset) and it hits the rock in under 10 % — chapter 8 says so")
 def test_chunk_regression_averages_the_fork_at_noise_0_08(results):
-    assert results["bc_chunks"]["rock_hit_rate"] >= 0.5
+    assert results["bc_chunks"]["rock_hit_rate"] >= 0.6      # spec: ≥ 50 %
+
+
+@pytest.mark.slow
+def test_chunk_regression_on_the_clean_runs_alone_keeps_the_lane():
+    # the lane is kept by the chunk and its servo, not by the off-path states of asked_both:
+    # the same regressor on the clean runs (perceived with jitter) leaves the lane as rarely
+    cfg, rng = bp.TrainConfig(), np.random.default_rng(0)
+    S, sides = bp.demonstrations()
+    obs = bp.jitter(bw.observe(*S.T), rng, cfg.jitter_copies, cfg)
+    chunks = np.tile(bw.expert_chunk(sides, *S.T), (cfg.jitter_copies, 1))
+    policy = bp.make_policy(bp.train_chunk_regressor(obs, chunks, cfg))
+    for seed in SEEDS:
+        assert bp.drive(policy, EPISODES, NOISE, seed).departed.mean() <= 0.05
 
 
 @pytest.fixture(scope="module", params=SEEDS)
@@ -101,7 +111,7 @@ def test_the_methods_still_differ_at_the_top_of_the_noise_slider(sim):
     m = sim.evaluate(noise=top, episodes=EPISODES, seed=0)["methods"]
     success = {k: v["success_rate"] for k, v in m.items()}
     assert max(success.values()) - min(success.values()) >= 0.3
-    assert success["bc"] <= 0.1 and success["bc_chunks"] >= 0.35
+    assert success["bc"] <= 0.1 and success["diffusion"] >= 0.3
 
 
 def test_the_default_noise_is_the_chapters(sim):
@@ -153,6 +163,40 @@ def test_a_queried_demonstrator_keeps_its_fork_when_the_car_is_a_little_on_the_o
     assert bw.demonstrator_side(np.array([1.0]), x, y)[0] == 1.0
     x = np.array([bw.W0.rock_x])                                   # beside the rock: it can't
     assert bw.demonstrator_side(np.array([1.0]), x, bw.centre(x) - 0.6)[0] == -1.0
+
+
+def test_a_chunk_label_keeps_its_fork_from_the_middle_of_the_lane_and_never_cuts_back():
+    left, x = np.array([1.0]), np.array([10.5])
+    assert bw.chunk_labeller(left, x, bw.centre(x) - 0.15)[0] == 1.0     # in the middle half
+    assert bw.chunk_labeller(left, x, bw.centre(x) - 0.3)[0] == -1.0     # out on the right
+
+
+def test_the_chunk_learners_data_says_both_forks_in_the_middle_and_one_out_on_a_side():
+    rng = np.random.default_rng(0)
+    S, _ = bp.demonstrations()
+    cfg = bp.TrainConfig()
+    obs, chunks = bp.asked_both(S, rng, cfg)
+    e = obs[:, 0]
+    x = np.tile(S[:, 0], 2 * cfg.jitter_copies)           # the copies keep their station
+    goes_left = chunks[:, -1] > 0
+    split = bw.W0.rock_x - bw.W0.fork_in[0]                        # the branches begin to part
+    middle = (x > split) & (x < split + 1.0) & (np.abs(e) < 0.1)
+    assert middle.sum() > 100 and 0.4 <= goes_left[middle].mean() <= 0.6
+    out = (x > split) & (x < bw.W0.rock_x) & (np.abs(e) > bw.W0.undecided)
+    assert out.sum() > 100 and np.all(goes_left[out] == (e[out] > 0))
+
+
+@pytest.mark.parametrize("method", ["diffusion", "gmm", "cvae", "diffusion_dagger"])
+def test_fresh_samples_keep_to_the_branch_the_car_is_on(sim, method):
+    # a fresh draw per chunk cannot flip the car across once it is out on one branch
+    policy = bp.make_policy(sim.models["methods"][method])
+    S, sides = bp.demonstrations()
+    on_branch = (S[:, 0] > bw.W0.rock_x - 2.0) & (S[:, 0] < bw.W0.rock_x - 0.5)
+    states, side = S[on_branch], sides[on_branch]
+    rng = np.random.default_rng(0)
+    obs = np.repeat(bw.observe(*states.T), 20, axis=0)
+    chunks = policy.sampler(obs, rng.standard_normal((len(obs), policy.latent_dim)))
+    assert np.mean(np.sign(chunks[:, -1]) == np.repeat(side, 20)) >= 0.95   # a flip: 0.5
 
 
 def test_evaluate_is_reproducible_and_has_every_method(sim):
