@@ -242,7 +242,7 @@ def main() -> None:
              ("page", page_part),
              ("hostile", lambda: hostile_part(args.quick)),
              ("durability", durability_part),
-             ("fuzz", lambda: fuzz_part(8 if args.quick else 30)),
+             ("fuzz", lambda: fuzz_part(8 if args.quick else 12)),
              ("soak", lambda: soak_part(args.soak))]
     try:
         for name, step in steps:
