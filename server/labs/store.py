@@ -13,8 +13,9 @@ its neighbours, and each Future gets its own outcome (the router answers 503 on 
 The writer keeps one connection of its own for as long as it runs and inserts through the
 table (SQLAlchemy Core, one ``executemany`` per batch), not through ORM sessions: opening a
 SQLite connection per commit costs its PRAGMAs, and closing the last connection to a WAL
-database checkpoints and truncates the log (an fsync) every time. A connection that failed
-is closed and a new one opened for the next batch.
+database checkpoints and truncates the log (an fsync) every time; even a pooled checkout per
+batch costs a pool round and its events. A connection that failed is discarded and a new
+one opened for the next batch.
 """
 from __future__ import annotations
 
@@ -123,9 +124,12 @@ class ResultWriter:
         self.commits += 1
 
     def _drop_connection(self) -> None:
+        """After a failure: the connection is discarded, never handed back to the pool (it
+        may be broken, and it carries this writer's busy timeout)."""
         conn, self._conn = self._conn, None
         if conn is not None:
             try:
+                conn.invalidate()
                 conn.close()
             except Exception:  # noqa: BLE001 - a broken connection may fail to close
                 pass
