@@ -225,23 +225,23 @@ def frame_delta(prev: dict[str, Any] | None, state: dict[str, Any]) -> dict[str,
     a sim may return the same list object, grown, every step."""
     if prev is None or prev.keys() - state.keys():
         return None
-    changes: dict[str, Any] = {}
+    # every frame of every socket passes here: one comprehension over the keys, then the
+    # changed lists only (unchanged: equal and of the same type — 1 == 1.0 == True)
+    changes: dict[str, Any] = {key: value for key, value in state.items()
+                               if (old := prev.get(key, _MISSING)) != value
+                               or type(old) is not type(value)}
     append: dict[str, list[Any]] = {}
-    for key, value in state.items():
-        old = prev.get(key, _MISSING)
-        if old is _MISSING or type(old) is not type(value):
-            changes[key] = value
-        elif isinstance(value, list) and len(value) > len(old) and len(old) > 0 \
-                and value[:len(old)] == old:
+    for key in [k for k, v in changes.items() if type(v) is list]:
+        value, old = changes[key], prev.get(key)
+        if type(old) is list and 0 < len(old) < len(value) and value[:len(old)] == old:
             append[key] = value[len(old):]
-        elif value != old:
-            changes[key] = value
+            del changes[key]
     return {"changes": changes, "append": append}
 
 
 def snapshot(state: dict[str, Any]) -> dict[str, Any]:
     """A copy of a state that later steps cannot change (lists copied one level deep)."""
-    return {k: list(v) if isinstance(v, list) else v for k, v in state.items()}
+    return {k: v.copy() if type(v) is list else v for k, v in state.items()}
 
 
 def apply_frame(prev: dict[str, Any] | None, frame: dict[str, Any]) -> dict[str, Any]:
