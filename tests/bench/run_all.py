@@ -59,7 +59,12 @@ def run(cmd: list[str], timeout: float, env: dict | None = None,
     except subprocess.TimeoutExpired as e:
         out = (e.stdout or b"").decode(errors="replace") if isinstance(e.stdout, bytes) else (e.stdout or "")
         out += f"\n(timed out after {timeout:.0f} s)"
-    tail = "\n".join([line for line in out.strip().splitlines() if show(line)][-12:])
+    shown: list[str] = []
+    for line in out.strip().splitlines():
+        # a progress bar's last state is written twice (its final refresh, then its close)
+        if show(line) and (not shown or line.strip() != shown[-1].strip()):
+            shown.append(line)
+    tail = "\n".join(shown[-12:])
     print(tail, flush=True)
     return out, time.monotonic() - t0
 
