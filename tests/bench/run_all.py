@@ -111,7 +111,9 @@ def class_at_once_part(seconds: float) -> None:
 
 
 def grading_part(quick: bool) -> None:
-    per = ["--per-client", "10", "--baseline-per-client", "3"] if quick else []
+    # 16 × 20 submissions give the p99; 16 × 4 fresh interpreters the baseline (under 15 min)
+    per = ["--per-client", "10", "--baseline-per-client", "3"] if quick else \
+        ["--per-client", "20", "--baseline-per-client", "4"]
     for label, extra in (("paced, 16 clients × 2/s", ["--rate", "2"]), ("saturated, 16 clients", [])):
         out, _ = run([PY, BENCH / "bench_grading.py", "--json", *per, *extra], 400)
         r = json_line(out, prefix="")
@@ -133,7 +135,8 @@ def grading_part(quick: bool) -> None:
 
 
 def class_part(quick: bool, dev_grader: bool) -> None:
-    args = ["--students", "60", "--window", "15", "--grace", "60"] if quick else []
+    # students still unfinished a minute after the window are cut off (and count as errors)
+    args = ["--students", "60", "--window", "15", "--grace", "60"] if quick else ["--grace", "60"]
     out, _ = run([PY, BENCH / "bench_class.py", "--json", *args,
                   *(["--dev-grader"] if dev_grader else [])], 600,
                  )
