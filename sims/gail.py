@@ -137,7 +137,7 @@ class GailSim(Sim):
                           what="{rounds} rounds")
     labels = {"gail": "GAIL"}
     State, Scene = GailState, GailScene
-    threaded_step = True   # a round trains D and takes a PPO step: tens of milliseconds
+    threaded_step = True   # a round trains D and takes a PPO step: milliseconds
 
     @classmethod
     def config(cls) -> GailConfig:
@@ -192,7 +192,7 @@ class GailSim(Sim):
     def policy_step(self) -> dict:
         """One PPO step on the reward −log(1 − D) of the current pairs, then re-sample."""
         z = pairs(self.S, self.A)
-        r = reward(self.D.logits(z).detach()).reshape(self.S.shape)
+        r = reward(self.D.logits(z)).reshape(self.S.shape)
         policy_gradient_step(self.policy, self.S, self.A, r, self.cfg.ppo)
         self.round += 1
         self._sample()
@@ -214,8 +214,8 @@ class GailSim(Sim):
         z = pairs(self.S, self.A)
         return {
             "round": self.round,
-            "policy": [[round(float(s), 2), round(float(a), 2)] for s, a in z],
-            "field": [int(round(100 * p)) for p in field_],   # D(s, a) in percent, row-major
+            "policy": np.round(z, 2).tolist(),
+            "field": np.rint(100 * field_).astype(int).tolist(),   # D(s, a) in percent, row-major
             "d_trained": self.d_trained,
             "accuracy": self.accuracy_history[-1] if self.accuracy_history else None,
             "distance": self.distance_history[-1] if self.distance_history else None,
