@@ -6,7 +6,6 @@ import logging
 import os
 import re
 import sys
-import time
 from pathlib import Path
 
 # Small matrices, many sessions: BLAS threads only contend with each other on a 2-core host
@@ -111,42 +110,27 @@ def _grade_worker(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     import sims
     from sims.cache import ModelCache
+
+    from .training import default_jobs, train_all
 
     ids = args.sims or list(sims.SIMS)
     unknown = [s for s in ids if s not in sims.SIMS]
     if unknown:
         print(f"unknown sim(s): {', '.join(unknown)}; known: {', '.join(sims.SIMS)}", file=sys.stderr)
         return 2
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        print("--jobs must be at least 1", file=sys.stderr)
+        return 2
     cache = ModelCache(Path(args.data_dir) / "models")
     if args.force:
         for path in cache.root.glob("*.pt"):
             if path.name.split("-")[0] in ids:
                 path.unlink()
-    start = time.perf_counter()
-    for sim_id in ids:
-        cls = sims.load(sim_id)
-        bar = tqdm(total=1, desc=f"{sim_id:8s}", unit="step", mininterval=0.5,
-                   bar_format="{desc} {percentage:3.0f}%|{bar:24}| {n_fmt}/{total_fmt} "
-                              "[{elapsed}{postfix}]")
-        if cache.is_cached(cls):
-            bar.set_postfix_str("cached", refresh=False)
-
-        def progress(task: str, done: int, total: int, data: dict | None = None) -> None:
-            if bar.total != max(total, 1):
-                bar.reset(total=max(total, 1))
-            bar.set_postfix_str(task[:40], refresh=False)
-            bar.update(max(0, done - bar.n))  # tqdm repaints at most every mininterval
-
-        t0 = time.perf_counter()
-        cache.load_or_train(cls, progress)
-        bar.update(bar.total - bar.n)
-        bar.set_postfix_str(f"done in {time.perf_counter() - t0:.1f} s")
-        bar.close()
-    print(f"trained {len(ids)} sim(s) in {time.perf_counter() - start:.1f} s", flush=True)
+    took = train_all(ids, cache.root, jobs)
+    print(f"trained {len(ids)} sim(s) in {took:.1f} s", flush=True)
     return 0
 
 
@@ -203,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("sims", nargs="*", metavar="SIM_ID")
     t.add_argument("--data-dir", default="./lecture-data")
     t.add_argument("--force", action="store_true", help="retrain even if cached")
+    t.add_argument("--jobs", type=int, default=None,
+                   help="sims trained side by side in worker processes (default: up to 2, one per core)")
     t.set_defaults(func=_train)
 
     args = parser.parse_args(argv)
