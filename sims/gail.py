@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .base import Command, Evaluate, Param, ProgressFn, Sim, StateModel, no_progress
 from .learn.gail import (Discriminator, GaussianPolicy, PPOConfig, energy_distance,
-                         policy_gradient_step, reward)
+                         mean_distance, policy_gradient_step, reward)
 
 
 @dataclass(frozen=True)
@@ -149,6 +149,7 @@ class GailSim(Sim):
         rng = np.random.default_rng(cfg.expert_seed)
         self.z_expert = pairs(*rollout(expert(cfg), cfg.expert_episodes, rng, cfg))
         self.z_heldout = pairs(*rollout(expert(cfg), cfg.heldout_episodes, rng, cfg))
+        self.heldout_spread = mean_distance(self.z_heldout, self.z_heldout, same=True)
 
     def scene(self) -> dict:
         cfg = self.cfg
@@ -184,7 +185,7 @@ class GailSim(Sim):
         self.d_trained = True
         fresh = pairs(*rollout(self.policy.sample, cfg.heldout_episodes, self.rng, cfg))
         acc = self.D.accuracy(self.z_heldout, fresh)
-        dist = energy_distance(fresh, self.z_heldout)
+        dist = energy_distance(fresh, self.z_heldout, self.heldout_spread)
         self.accuracy_history.append(r4(acc))
         self.distance_history.append(r4(dist))
         return {"accuracy": r4(acc), "distance": r4(dist)}

@@ -31,18 +31,28 @@ class Adam:
         self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
         self.m = np.zeros_like(params)
         self.v = np.zeros_like(params)
+        self._tmp = np.zeros_like(params)
         self.t = 0
 
     def step(self, grad: np.ndarray) -> None:
         """One descent step along ``grad`` (the gradient of the loss to minimise)."""
         b1, b2 = self.betas
         self.t += 1
-        self.m *= b1
-        self.m += (1 - b1) * grad
-        self.v *= b2
-        self.v += (1 - b2) * grad * grad
-        denom = np.sqrt(self.v) / np.sqrt(1 - b2 ** self.t) + self.eps
-        self.params -= (self.lr / (1 - b1 ** self.t)) * self.m / denom
+        m, v, tmp = self.m, self.v, self._tmp
+        m *= b1
+        np.multiply(grad, 1 - b1, out=tmp)
+        m += tmp
+        v *= b2
+        np.multiply(grad, grad, out=tmp)
+        tmp *= 1 - b2
+        v += tmp
+        # p −= lr/(1 − b1ᵗ) · m / (√v / √(1 − b2ᵗ) + eps), with √(1 − b2ᵗ) moved to the top
+        root_c2 = np.sqrt(1 - b2 ** self.t)
+        np.sqrt(v, out=tmp)
+        tmp += self.eps * root_c2
+        np.divide(m, tmp, out=tmp)
+        tmp *= self.lr * root_c2 / (1 - b1 ** self.t)
+        self.params -= tmp
 
 
 # ---- the discriminator ------------------------------------------------------------------------
@@ -76,6 +86,7 @@ class Discriminator:
             W[...], b[...] = w0.T, b0
         self._grad = np.zeros_like(self.theta)          # reused by every backward pass
         self._grad_layers = self._views(self._grad, shapes)
+        self._work: dict[str, list[np.ndarray]] | None = None
         self.opt = Adam(self.theta, lr)
         self.shift = np.asarray(shift, dtype=np.float32)
         self.scale = np.asarray(scale, dtype=np.float32)
@@ -94,15 +105,27 @@ class Discriminator:
     def _normalise(self, z: np.ndarray) -> np.ndarray:
         return (np.asarray(z, dtype=np.float32) - self.shift) / self.scale
 
-    def _forward(self, x: np.ndarray) -> list[np.ndarray]:
-        """x (N, 2) normalised → every layer's output; the last is the logit (N, 1)."""
+    def _forward(self, x: np.ndarray, out: list[np.ndarray] | None = None) -> list[np.ndarray]:
+        """x (N, 2) normalised → [x, every layer's output]; the last is the logit (N, 1).
+        ``out``: arrays to write the layers' outputs into (training reuses them every step)."""
         hs = [x]
         last = len(self.layers) - 1
         for i, (W, b) in enumerate(self.layers):
-            h = hs[-1] @ W
+            h = np.matmul(hs[-1], W, out=None if out is None else out[i])
             h += b
             hs.append(np.tanh(h, out=h) if i < last else h)
         return hs
+
+    def _scratch(self, n: int) -> dict[str, list[np.ndarray]]:
+        """Work arrays for training on n pairs: allocating them afresh each step costs about as
+        much as the arithmetic done in them."""
+        if self._work is None or len(self._work["ones"][0]) != n:
+            widths = [W.shape[1] for W, _ in self.layers]
+            self._work = {"act": [np.empty((n, w), np.float32) for w in widths],
+                          "back": [np.empty((n, w), np.float32) for w in widths[:-1]],
+                          "tanh'": [np.empty((n, w), np.float32) for w in widths[:-1]],
+                          "ones": [np.ones(n, np.float32)]}
+        return self._work
 
     def logits(self, z: np.ndarray) -> np.ndarray:
         """z (N, 2) → logit (N,)."""
@@ -116,25 +139,31 @@ class Discriminator:
         """Binary cross-entropy of D on pairs z (N, 2) with labels y (N,) (1 = expert), averaged,
         and its gradient with respect to ``theta`` (backpropagation through the MLP)."""
         y = np.asarray(y, dtype=np.float32)
-        logit, grad = self._logit_grad(self._normalise(z), y, np.ones(len(y), dtype=np.float32))
+        logit, grad = self._logit_grad(self._normalise(z), y)
         return _bce(logit, y), grad.copy()
 
-    def _logit_grad(self, x: np.ndarray, y: np.ndarray,
-                    ones: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _logit_grad(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The logits (N,) and the BCE's gradient (in ``self._grad``, overwritten next call)."""
-        hs = self._forward(x)
+        work = self._scratch(len(y))
+        hs = self._forward(x, work["act"])
         logit = hs[-1][:, 0]
         g = ((sigmoid(logit) - y) / len(y))[:, None]                  # d loss / d logit
         for i in range(len(self.layers) - 1, -1, -1):                 # hs[i] is layer i's input
             gW, gb = self._grad_layers[i]
-            gW[...] = hs[i].T @ g
-            gb[...] = ones @ g                                        # = g.sum(0), faster
+            np.matmul(hs[i].T, g, out=gW)
+            np.matmul(work["ones"][0], g, out=gb)                      # = g.sum(0), faster
             if i:
-                W = self.layers[i][0]
                 # back through W (a broadcast when g has one column: numpy's k = 1 matmul is
                 # slow), then through tanh: tanh' = 1 − tanh²
-                g = g * W[:, 0] if g.shape[1] == 1 else g @ W.T
-                g *= 1.0 - hs[i] * hs[i]
+                W, back, d_tanh = self.layers[i][0], work["back"][i - 1], work["tanh'"][i - 1]
+                if g.shape[1] == 1:
+                    np.multiply(g, W[:, 0], out=back)
+                else:
+                    np.matmul(g, W.T, out=back)
+                np.multiply(hs[i], hs[i], out=d_tanh)
+                np.subtract(1.0, d_tanh, out=d_tanh)
+                back *= d_tanh
+                g = back
         return logit, self._grad
 
     def train(self, z_expert: np.ndarray, z_policy: np.ndarray, steps: int) -> float:
@@ -143,10 +172,9 @@ class Discriminator:
         n = min(len(z_expert), len(z_policy))
         x = self._normalise(np.concatenate([z_expert[:n], z_policy[:n]]))
         y = np.concatenate([np.ones(n, np.float32), np.zeros(n, np.float32)])
-        ones = np.ones(len(y), dtype=np.float32)
         loss = float("nan")
         for step in range(steps):
-            logit, grad = self._logit_grad(x, y, ones)
+            logit, grad = self._logit_grad(x, y)
             if step == steps - 1:
                 loss = _bce(logit, y)   # the loss before this step, as an optimiser reports it
             self.opt.step(grad)
@@ -236,9 +264,11 @@ def clipped_objective(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, adv:
     the smaller one ρ is outside the clip range, so that sample contributes no gradient."""
     logp, dlogp = policy.log_prob_grad(s, a)
     ratio = np.exp(logp - old_log_prob)
-    plain, clipped = ratio * adv, np.clip(ratio, 1 - clip_coef, 1 + clip_coef) * adv
+    plain = ratio * adv
+    clipped = np.minimum(np.maximum(ratio, 1 - clip_coef), 1 + clip_coef) * adv
     d_ratio = np.where(plain <= clipped, adv, 0.0)                    # ∂ min(·) / ∂ρ
-    return float(np.minimum(plain, clipped).mean()), dlogp @ (d_ratio * ratio) / len(adv)
+    n = len(adv)
+    return float(np.add.reduce(np.minimum(plain, clipped))) / n, dlogp @ (d_ratio * ratio) / n
 
 
 def policy_gradient_step(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, r: np.ndarray,
@@ -263,11 +293,22 @@ def policy_gradient_step(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, r
 
 # ---- how far apart are the two clouds? --------------------------------------------------------
 
-def energy_distance(x: np.ndarray, y: np.ndarray) -> float:
+def energy_distance(x: np.ndarray, y: np.ndarray, y_spread: float | None = None) -> float:
     """Energy distance (Székely) between samples x (N, d) and y (M, d), unbiased form:
-    2·E‖X − Y‖ − E‖X − X′‖ − E‖Y − Y′‖. Zero exactly when the distributions agree."""
-    def mean_dist(p, q, same):
-        sq = sum(np.subtract.outer(p[:, k], q[:, k]) ** 2 for k in range(p.shape[1]))
-        d = np.sqrt(sq)   # (N, M) pairwise distances, one coordinate at a time
-        return d.sum() / (len(p) * (len(p) - 1)) if same else d.mean()
-    return float(2 * mean_dist(x, y, False) - mean_dist(x, x, True) - mean_dist(y, y, True))
+    2·E‖X − Y‖ − E‖X − X′‖ − E‖Y − Y′‖. Zero exactly when the distributions agree.
+    ``y_spread``: E‖Y − Y′‖ (``mean_distance(y, y, same=True)``) when y is a fixed sample."""
+    if y_spread is None:
+        y_spread = mean_distance(y, y, same=True)
+    return float(2 * mean_distance(x, y) - mean_distance(x, x, same=True) - y_spread)
+
+
+def mean_distance(p: np.ndarray, q: np.ndarray, same: bool = False) -> float:
+    """Mean Euclidean distance between the rows of p (N, d) and of q (M, d); ``same``: p is q,
+    so the N zero distances of each row to itself are left out."""
+    sq = np.zeros((len(p), len(q)))        # squared distances, one coordinate at a time
+    for k in range(p.shape[1]):
+        d = np.subtract.outer(p[:, k], q[:, k])
+        d *= d
+        sq += d
+    dist = np.sqrt(sq, out=sq)
+    return float(dist.sum() / (len(p) * (len(p) - 1)) if same else dist.mean())

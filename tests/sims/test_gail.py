@@ -8,7 +8,7 @@ import pytest
 
 from sims import gail
 from sims.base import CommandError
-from sims.learn.gail import (Discriminator, GaussianPolicy, energy_distance,
+from sims.learn.gail import (Discriminator, GaussianPolicy, energy_distance, mean_distance,
                              policy_gradient_step, returns_to_go, reward)
 
 SEEDS = (0, 1, 2, 3)
@@ -145,6 +145,8 @@ def test_energy_distance_is_zero_only_for_matching_clouds():
     d = lambda p, q: np.linalg.norm(p[:, None] - q[None], axis=-1)
     ref = (2 * d(xs, y).mean() - d(xs, xs).sum() / (40 * 39) - d(y, y).sum() / (50 * 49))
     assert energy_distance(xs, y) == pytest.approx(ref)
+    # a fixed reference sample's own spread can be computed once and passed in
+    assert energy_distance(xs, y, mean_distance(y, y, same=True)) == pytest.approx(ref)
 
 
 # ---- live session -----------------------------------------------------------------------------
