@@ -255,7 +255,7 @@ class TrainConfig:
     """How the bench's seven policies are trained (all from the same two demonstrators)."""
     bc: FitConfig = FitConfig(epochs=400, batch_size=1024, lr=3e-3, weight_decay=1e-3)
     """BC and DAgger's round 0: full-batch Adam on the clean demonstrations"""
-    bc_chunks: FitConfig = FitConfig(epochs=400, batch_size=512, lr=3e-3, weight_decay=1e-4)
+    bc_chunks: FitConfig = FitConfig(epochs=400, batch_size=1024, lr=3e-3, weight_decay=1e-4)
     """BC over chunks: MSE regression of the demonstrators' position chunks"""
     dagger_warm: FitConfig = FitConfig(epochs=10, batch_size=2048, lr=2e-3, weight_decay=1e-3)
     """each DAgger round: warm-started, a few passes over the aggregate"""
@@ -267,8 +267,10 @@ class TrainConfig:
     eps: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=8000)
     """trained to convergence: at 2000 steps its samples still ignored much of the car's
     offset (from a car well out on the right branch, one chunk in ten went left)"""
-    eps_round: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=2000)
-    """the diffusion learner retrained inside each diffusion+DAgger round"""
+    eps_round: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=1000,
+                                                     batch_size=512)
+    """each diffusion+DAgger round: the previous round's ε-net (round 0: ``eps``'s), trained
+    further on the aggregate (warm start, as DAgger's steering rounds are)"""
     chunk_dagger_rounds: int = 3
     jitter_e: float = 0.1
     """std of the noise on the lateral offset (lane units): the steering learners perceive the
@@ -359,7 +361,7 @@ def train_all(cfg: TrainConfig, progress=lambda task, done, total: None) -> dict
         if new is None:
             return eps
         data = aggregate(data, new)
-        return ddpm.train_eps_net(data[1], data[0], cfg.eps if i == rounds else cfg.eps_round)
+        return ddpm.train_eps_net(data[1], data[0], cfg.eps_round, init=learner)
 
     learner = dagger_loop(collect_round, refit, rounds, _beta(2 * rounds))
     models["diffusion_dagger"] = {"kind": "diffusion", "weights": learner}

@@ -20,8 +20,9 @@ API
     (default t − 1); the noise is ``z`` if given, else drawn from ``rng`` (only when t > 0).
     ``.ddim_step(eps_hat, t, x, prev_t=None)`` — one deterministic DDIM step (η = 0).
 ``EpsNetConfig`` — width/depth of the ε-network and its training hyper-parameters.
-``train_eps_net(x0 (N, d), cond (N, c) | None, cfg, schedule, progress) -> weights`` — torch,
-    ε-prediction MSE; returns a cache-friendly dict of tensors and numbers.
+``train_eps_net(x0 (N, d), cond (N, c) | None, cfg, schedule, progress, init=None) -> weights``
+    — torch, ε-prediction MSE; returns a cache-friendly dict of tensors and numbers; ``init``
+    (an earlier call's weights) warm-starts the net and its EMA.
 ``NumpyEpsNet(weights)`` — ``net(x (n, d), t int | (n,), cond (n, c) | None) -> ε̂ (n, d)``.
 ``denoise_step(net, schedule, x, t, prev_t, cond, sampler, rng)`` — one reverse step with the net.
 ``sample(net, schedule, cond, n, steps, sampler="ddpm"|"ddim", rng, return_trajectory=False)``
@@ -162,12 +163,32 @@ def _eps_mlp(n_in: int, n_out: int, cfg: EpsNetConfig) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
+def _load_init(net: nn.Sequential, init: dict, d: int, c: int, T: int,
+               cfg: EpsNetConfig) -> None:
+    """Copy ``init["layers"]`` into ``net``; a clear error if it is another shape of net."""
+    got = (int(init["d"]), int(init["c"]), int(init["T"]), int(init["t_dim"]))
+    if got != (d, c, T, cfg.t_dim):
+        raise ValueError(f"init weights are for (d, c, T, t_dim) = {got}, "
+                         f"not {(d, c, T, cfg.t_dim)}")
+    params = list(net.parameters())
+    shapes = [tuple(p.shape) for p in params]
+    if [tuple(np.shape(w)) for w in init["layers"]] != shapes:
+        raise ValueError(f"init weights do not fit a net of {cfg.layers} hidden layers "
+                         f"of {cfg.hidden}")
+    with torch.no_grad():
+        for p, w in zip(params, init["layers"]):
+            p.copy_(torch.as_tensor(np.asarray(w), dtype=torch.float32))
+
+
 def train_eps_net(x0: np.ndarray, cond: np.ndarray | None = None,
                   cfg: EpsNetConfig = EpsNetConfig(), schedule: Schedule | None = None,
-                  progress: Callable[[int, int], None] | None = None) -> dict:
+                  progress: Callable[[int, int], None] | None = None,
+                  init: dict | None = None) -> dict:
     """Fit ε̂ by minimising E‖ε − ε̂(√ᾱ_t·x0 + √(1−ᾱ_t)·ε, t, cond)‖² (Ho et al. eq. 14).
 
     x0 (N, d) in [−1, 1]; cond (N, c) or None. ``progress(done, total)`` every 100 steps.
+    ``init``: weights returned by an earlier call (same d, c, T and net shape) to start from —
+    both the network and its EMA — instead of a fresh initialisation (warm start).
     Returns {"d", "c", "T", "t_dim", "layers": [W0, b0, …]} (tensors and ints).
     """
     torch.set_num_threads(1)
@@ -176,10 +197,12 @@ def train_eps_net(x0: np.ndarray, cond: np.ndarray | None = None,
     N, d = x0.shape
     c = 0 if cond is None else np.asarray(cond).shape[1]
     net = _eps_mlp(d + cfg.t_dim + c, d, cfg)
+    if init is not None:
+        _load_init(net, init, d, c, schedule.T, cfg)
     ema = [p.detach().clone() for p in net.parameters()]
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, foreach=True)
     sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda i: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(i / cfg.iters, 1.0))))
+        opt, lambda i: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(i / max(cfg.iters, 1), 1.0))))
     X0 = torch.as_tensor(x0, dtype=torch.float32)
     C = None if cond is None else torch.as_tensor(np.asarray(cond), dtype=torch.float32)
     sqrt_ab = torch.as_tensor(np.sqrt(schedule.alphas_cumprod), dtype=torch.float32)

@@ -127,12 +127,27 @@ def test_x0_prediction_is_clipped_to_unit_range():
     assert x0[0, 0] == 1.0
 
 
-@pytest.fixture(scope="module")
-def bimodal_net():
+def bimodal_data() -> np.ndarray:
     rng = np.random.default_rng(0)
-    x0 = np.where(rng.random(4000) < 0.5, -0.6, 0.6) + 0.05 * rng.standard_normal(4000)
-    w = train_eps_net(x0[:, None], None, EpsNetConfig(iters=2500, hidden=64, batch_size=512, lr=3e-3))
-    return NumpyEpsNet(w)
+    return (np.where(rng.random(4000) < 0.5, -0.6, 0.6) + 0.05 * rng.standard_normal(4000))[:, None]
+
+
+BIMODAL_CFG = EpsNetConfig(iters=2500, hidden=64, batch_size=512, lr=3e-3)
+
+
+@pytest.fixture(scope="module")
+def bimodal_weights():
+    return train_eps_net(bimodal_data(), None, BIMODAL_CFG)
+
+
+@pytest.fixture(scope="module")
+def bimodal_net(bimodal_weights):
+    return NumpyEpsNet(bimodal_weights)
+
+
+def near_the_two_modes(weights, seed=3) -> float:
+    x = sample(NumpyEpsNet(weights), Schedule(T), None, 1000, 20, "ddim", np.random.default_rng(seed))
+    return float((np.minimum(abs(x - 0.6), abs(x + 0.6)) < 0.2).mean())
 
 
 @pytest.fixture(scope="module")
@@ -196,3 +211,33 @@ def test_ddim_sampler_matches_the_reference_sampling_loop(steps, cond_dim):
     expected = ddpm.sample(net, schedule, c, 5, steps, "ddim", x_T=x_T)
     got = ddpm.DDIMSampler(weights, steps)(c, x_T)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+
+
+def test_warm_start_with_no_steps_returns_the_initial_weights():
+    rng = np.random.default_rng(2)
+    x0, cond = rng.uniform(-1, 1, (64, 3)), rng.standard_normal((64, 2))
+    cfg = EpsNetConfig(iters=30, hidden=16, layers=2)
+    first = train_eps_net(x0, cond, cfg)
+    again = train_eps_net(x0, cond, EpsNetConfig(iters=0, hidden=16, layers=2, seed=7), init=first)
+    assert all(torch.equal(a, b) for a, b in zip(again["layers"], first["layers"]))
+    fresh = train_eps_net(x0, cond, EpsNetConfig(iters=0, hidden=16, layers=2, seed=7))
+    assert not torch.equal(fresh["layers"][0], first["layers"][0])
+
+
+@pytest.mark.slow
+def test_a_few_warm_started_steps_keep_what_the_init_learned(bimodal_weights):
+    # the net and its EMA both start from the trained weights: 40 more steps (EMA 0.995) keep
+    # the two modes, where 40 steps from a fresh init (plus the EMA's lag) are nowhere near
+    few = EpsNetConfig(iters=40, hidden=64, batch_size=512, lr=3e-3, seed=1)
+    assert near_the_two_modes(train_eps_net(bimodal_data(), None, few, init=bimodal_weights)) >= 0.9
+    assert near_the_two_modes(train_eps_net(bimodal_data(), None, few)) <= 0.6
+
+
+def test_warm_start_rejects_weights_of_another_net():
+    rng = np.random.default_rng(3)
+    x0 = rng.uniform(-1, 1, (32, 2))
+    w = train_eps_net(x0, None, EpsNetConfig(iters=2, hidden=16, layers=2))
+    with pytest.raises(ValueError, match="hidden layers"):
+        train_eps_net(x0, None, EpsNetConfig(iters=2, hidden=32, layers=2), init=w)
+    with pytest.raises(ValueError, match="d, c, T"):
+        train_eps_net(x0[:, :1], None, EpsNetConfig(iters=2, hidden=16, layers=2), init=w)
