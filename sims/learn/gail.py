@@ -23,8 +23,8 @@ from .nets import mlp, to_weights
 # ---- the optimiser ----------------------------------------------------------------------------
 
 class Adam:
-    """Adam (Kingma & Ba 2015) with bias correction, as ``torch.optim.Adam`` computes it (no
-    weight decay), updating one flat parameter vector in place."""
+    """Adam (Kingma & Ba 2015) with bias correction: the update ``torch.optim.Adam`` makes (no
+    weight decay), applied in place to one flat parameter vector."""
 
     def __init__(self, params: np.ndarray, lr: float, betas: tuple[float, float] = (0.9, 0.999),
                  eps: float = 1e-8):
@@ -214,8 +214,9 @@ class GaussianPolicy:
         return p[0] + p[1] * s, np.full_like(s, np.exp(p[2]))
 
     def sample(self, s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        mu, std = self.mean_std(s)
-        return mu + std * rng.standard_normal(np.shape(s))
+        p = self.params
+        return (p[0] + p[1] * np.asarray(s, dtype=np.float64)) \
+            + np.exp(p[2]) * rng.standard_normal(np.shape(s))
 
     def log_prob(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         return self.log_prob_grad(s, a)[0]
