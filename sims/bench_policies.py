@@ -255,18 +255,21 @@ class TrainConfig:
     """How the bench's seven policies are trained (all from the same two demonstrators)."""
     bc: FitConfig = FitConfig(epochs=400, batch_size=1024, lr=3e-3, weight_decay=1e-3)
     """BC and DAgger's round 0: full-batch Adam on the clean demonstrations"""
-    bc_chunks: FitConfig = FitConfig(epochs=400, batch_size=1024, lr=3e-3, weight_decay=1e-4)
+    bc_chunks: FitConfig = FitConfig(epochs=400, batch_size=2048, lr=3e-3, weight_decay=1e-4)
     """BC over chunks: MSE regression of the demonstrators' position chunks"""
     dagger_warm: FitConfig = FitConfig(epochs=10, batch_size=2048, lr=2e-3, weight_decay=1e-3)
     """each DAgger round: warm-started, a few passes over the aggregate"""
     dagger_rounds: int = 8
     dagger_episodes: int = 16
     """cars driven per DAgger round (noise spread over 0–0.15)"""
-    mdn: MDNConfig = MDNConfig()
+    mdn: MDNConfig = MDNConfig(iters=750, batch_size=512)
+    """the module's default samples (1500 × 256) in half the steps"""
     cvae: CVAEConfig = CVAEConfig()
+    """(at 1000 × 512 it hits the rock about twice as often)"""
     eps: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=8000)
     """trained to convergence: at 2000 steps its samples still ignored much of the car's
-    offset (from a car well out on the right branch, one chunk in ten went left)"""
+    offset (from a car well out on the right branch, one chunk in ten went left); 4000 steps
+    of 512 (the same samples) leave it hitting the rock about twice as often"""
     eps_round: ddpm.EpsNetConfig = ddpm.EpsNetConfig(hidden=96, layers=3, iters=1000,
                                                      batch_size=512)
     """each diffusion+DAgger round: the previous round's ε-net (round 0: ``eps``'s), trained
