@@ -1,14 +1,16 @@
 """The trained-model cache: ``<data-dir>/models/<sim>-<key>.pt``.
 
 The key hashes the sim's training config and the source of every module its models depend on
-(the sim's own, those it declares in ``Sim.sources`` and ``sims/learn``), so a change to any of
-them retrains; anything else loads in milliseconds.
+(the sim's own, those it declares in ``Sim.sources`` and the ``sims/learn`` modules they
+import), so a change to any of them retrains; anything else loads in milliseconds.
 """
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import importlib
+import importlib.util
 import inspect
 import os
 import tempfile
@@ -25,10 +27,36 @@ _LEARN_DIR = Path(__file__).parent / "learn"
 
 def source_modules(sim_cls: type[Sim]) -> list[str]:
     """The modules a sim's trained models depend on: its own, the ones it declares in
-    ``sources``, and the shared learning code."""
-    own = sim_cls.__module__
-    learn = sorted(f"sims.learn.{p.stem}" for p in _LEARN_DIR.glob("*.py"))
-    return list(dict.fromkeys([own, *sim_cls.sources, *learn]))
+    ``sources``, and the shared learning code (``sims.learn``) that any of them imports,
+    directly or through another learning module — so editing one learner retrains only the
+    sims that use it."""
+    roots = list(dict.fromkeys([sim_cls.__module__, *sim_cls.sources]))
+    learn: set[str] = set()
+    todo = list(roots)
+    while todo:
+        for name in _imported(todo.pop()):
+            if name.startswith("sims.learn.") and name not in learn:
+                learn.add(name)
+                todo.append(name)
+    return roots + sorted(learn)
+
+
+def _imported(module: str) -> set[str]:
+    """The modules (and, for ``from package import name``, the submodules) that ``module``'s
+    source imports, relative imports resolved."""
+    mod = importlib.import_module(module)
+    package = mod.__package__ or module.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(inspect.getsource(mod))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) \
+                if node.level else (node.module or "")
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names
+                       if (_LEARN_DIR / f"{a.name}.py").exists() and base == "sims.learn")
+    return out
 
 
 def code_version(sim_cls: type[Sim]) -> str:

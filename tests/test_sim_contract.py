@@ -71,6 +71,17 @@ def test_the_model_cache_key_covers_every_source_the_sim_declares(sim_id):
     assert "sims.learn.nets" in modules
 
 
+def test_the_cache_key_follows_only_the_learning_code_a_sim_imports():
+    """Editing one learner retrains the sims that use it, not every sim."""
+    road, bench, gail = (source_modules(sims.load(s)) for s in ("road", "bench", "gail"))
+    assert {"sims.learn.bc", "sims.learn.dagger"} <= set(road)
+    assert "sims.learn.ddpm" not in road and "sims.learn.gail" not in road
+    assert {"sims.learn.ddpm", "sims.learn.gmm", "sims.learn.cvae"} <= set(bench)
+    assert "sims.learn.gail" in gail and "sims.learn.ddpm" not in gail
+    # reached through another learner: bc imports nets
+    assert "sims.learn.nets" in road
+
+
 def test_sibling_modules_are_declared_where_models_come_from_them():
     assert "sims.road" in sims.load("bounds").sources
     assert {"sims.bench_world", "sims.bench_policies"} <= set(sims.load("bench").sources)
