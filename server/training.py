@@ -113,8 +113,9 @@ def train_all(ids: list[str], root: Path, jobs: int) -> float:
 
 def _train_in_workers(ids: list[str], root: Path, jobs: int, bars: _Bars) -> None:
     ctx = mp.get_context("spawn")
-    updates = ctx.Manager().Queue()
-    with ProcessPoolExecutor(max_workers=min(jobs, len(ids)), mp_context=ctx) as pool:
+    with ctx.Manager() as manager, \
+            ProcessPoolExecutor(max_workers=min(jobs, len(ids)), mp_context=ctx) as pool:
+        updates = manager.Queue()
         futures: dict[Future, str] = {pool.submit(train_one, s, str(root), updates): s
                                       for s in ids}
         pending = set(futures)
