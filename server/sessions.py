@@ -110,6 +110,9 @@ class SimSession:
         self.observers: list[Any] = list(observers or [])
         self.sim: Sim | None = None
         self.models: Any = None
+        #: whose socket this is, once known: a future of the student's id (None: nobody's),
+        #: set by the router; None when the socket came without a token
+        self.owner: asyncio.Future | None = None
         self._phase = Phase.IDLE
         self.step_no = 0
         self.fps = P.DEFAULT_FPS

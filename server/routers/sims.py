@@ -202,6 +202,7 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
     session = SimSession(websocket, cls, runtime.models, on_run=on_run,
                          server_commands=runtime.server_commands.get(sim_id),
                          frames=cast(P.FrameEncoding, frames))  # checked against FRAME_ENCODINGS above
+    session.owner = lookup
     session.observers.append(_LiveEntry(entry))
     for factory in runtime.observer_factories.get(sim_id, ()):
         observer = factory(session)

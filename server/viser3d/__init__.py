@@ -19,6 +19,7 @@ hub, or None with ``app.state.viser_off_reason`` saying why. The web parts (``ro
 """
 from __future__ import annotations
 
+import asyncio
 import logging
 from typing import Any
 
@@ -30,6 +31,8 @@ log = logging.getLogger("lecture.viser")
 __all__ = ["PageSecurity", "Room", "SceneObserver", "ViserHub", "ViserUnavailable", "router",
            "start", "stop", "view3d", "view3d_for"]
 
+#: seconds ``view3d`` waits to learn whose socket it is asked on (class mode)
+OWNER_WAIT_S = 10.0
 OFF_REASON = ("The 3-D view is off on this server: it was started with --no-viser. "
               "The 2-D simulation above shows the same run.")
 
@@ -51,11 +54,9 @@ def _register_view3d(app: Any) -> None:
     async def handler(session: Any, args: dict) -> dict:
         if args:
             raise CommandError(f"view3d takes no arguments, got {sorted(args)}")
-        if getattr(app.state.settings, "class_mode", False):
-            entry = app.state.live_sessions.get(id(session)) or {}
-            if entry.get("student") is None:
-                raise CommandError("the 3-D view is for signed-in students: open the lecture "
-                                   "from your class link first")
+        if getattr(app.state.settings, "class_mode", False) and await _student_of(session) is None:
+            raise CommandError("the 3-D view is for signed-in students: open the lecture "
+                               "from your class link first")
         try:
             return view3d_for(app, session)
         except ViserUnavailable as e:
@@ -67,6 +68,19 @@ def _register_view3d(app: Any) -> None:
             runtime.register_command(sim_id, "view3d", ServerCommand(
                 "View in 3-D", handler,
                 help="a private 3-D view of this run, in the page or a new tab (SPEC §9)"))
+
+
+async def _student_of(session: Any) -> str | None:
+    """The student a socket belongs to, waiting for its lookup (done beside the handshake,
+    so a command sent right after ``ready`` may arrive before it); None if nobody's."""
+    owner = getattr(session, "owner", None)
+    if owner is None:
+        return None
+    try:
+        return await asyncio.wait_for(asyncio.shield(owner), OWNER_WAIT_S)
+    except Exception:     # the lookup failed or the database is slow: treated as nobody's
+        log.warning("the owner of a sim socket was not known in time for view3d")
+        return None
 
 
 def start(app: Any, settings: Any) -> None:

@@ -165,8 +165,9 @@ def test_a_class_through_the_balancer_survives_losing_an_app_process_and_the_wor
         # a 3-D scene is reached through the balancer at the process holding its session
         with students[5].sim("wind") as ws:
             ws.send(json.dumps({"type": "command", "name": "view3d"}))
-            while (msg := json.loads(ws.recv(30)))["type"] != "result":
+            while (msg := json.loads(ws.recv(30)))["type"] not in ("result", "error"):
                 pass
+            assert msg["type"] == "result", msg
             url = msg["data"]["url"]
             node, _, key = url.split("/")[2].partition(".")
             assert node in ("app1", "app2") and len(key) >= 22

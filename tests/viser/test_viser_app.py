@@ -301,3 +301,31 @@ def test_visers_frames_reach_the_page_through_either_splice(live, monkeypatch, r
         await b.close()
     run(scenario())
     assert found and all((t is not None) == raw for t in found), found
+
+
+def test_in_class_mode_view3d_waits_to_learn_whose_socket_it_is(tmp_path):
+    """A class server gives the 3-D view to signed-in students only. Whose socket it is gets
+    looked up beside the handshake, so a ``view3d`` sent right after ``ready`` may arrive first:
+    it waits for the answer rather than refusing a signed-in student (here the lookup is made
+    slow on purpose); a socket without a student's token is refused with the reason."""
+    from server.routers.sims import StudentLookup
+    live, stop = serve(make_app(tmp_path, class_mode=True))
+    try:
+        admin = {"Authorization": "Bearer instructor-secret-for-viser-tests"}
+        code = httpx.get(f"{live.base}/api/instructor/join-code", headers=admin).json()["join_code"]
+        r = httpx.post(f"{live.base}/api/students", json={"name": "Grace", "join_code": code})
+        assert r.status_code == 201, r.text
+        live.app.state.student_lookup = StudentLookup(live.app.state.db, every=1.0)
+
+        async def scenario():
+            signed_in = await SimClient.open(live, "wind", r.json()["token"])
+            answer = await signed_in.view3d()
+            assert answer["type"] == "result" and answer["data"]["url"].startswith("/viser/")
+            await signed_in.close()
+            anonymous = await SimClient.open(live, "wind")
+            err = await anonymous.view3d()
+            assert err["type"] == "error" and "signed-in students" in err["message"]
+            await anonymous.close()
+        run(scenario())
+    finally:
+        stop()
