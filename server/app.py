@@ -70,11 +70,15 @@ def _start_grader(app: FastAPI, settings: Settings) -> None:
         app.state.grader_error = "the grader was not started (start_grader=False)"
         return
     try:
-        from .grader import Grader, Limits
+        from .grader import Limits
+        from .labs.host import GradingHost
+        from .labs.service import WORKERS
     except ImportError as e:
         app.state.grader_error = f"the grader is not installed: {e}"
         return
-    grader = Grader(limits=Limits(), dev_mode=settings.dev_grader)
+    # the sandboxed grader and the labs' trusted tests run in a grading process of their own
+    # (a child, like the zygote): their numpy work never holds this process's GIL
+    grader = GradingHost(limits=Limits(), dev_mode=settings.dev_grader, workers=WORKERS)
     grader.start()
     app.state.grader = grader
 

@@ -17,7 +17,7 @@ from typing import Callable
 from sqlalchemy import select
 
 from ..db import Database, Submission, utcnow
-from ..labs.driver import grade
+from ..labs.service import grade_submission
 from ..labs.registry import Lab
 
 log = logging.getLogger(__name__)
@@ -106,8 +106,8 @@ class Regrades:
         try:
             # the stored seed redraws the same hidden inputs; without one (not kept) the
             # inputs are fresh, and code with partial credit may score a little differently
-            result = grade(lab, code, grader, submission_id=sub_id, student_id=student_id,
-                           seed=seed)
+            # (on the app's grading process, like a student's submission)
+            result = grade_submission(lab, code, grader, student_id, sub_id, seed)
         except Exception as e:  # noqa: BLE001 - e.g. the sandbox went away: keep the old score
             job.failed += 1
             log.warning("regrade of submission %s failed: %s", sub_id, e)

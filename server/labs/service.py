@@ -1,7 +1,7 @@
 """Admission and fair execution of lab submissions for the HTTP API.
 
-Grading blocks on a sandboxed child (up to its wall-clock limit) and does numpy work in the
-parent, so it runs on a few grading threads, never on the event loop. What keeps one client
+Grading blocks (on the grading process, or on a sandboxed child up to its wall-clock limit),
+so it runs on a few grading threads, never on the event loop. What keeps one client
 from starving the others:
 
 * one submission in flight per student, and at most ``per_address`` per source address
@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 from server.grader import SandboxUnavailable
 from server.labs.driver import Runner, grade
+from server.labs.host import GradingHost
 from server.labs.models import LabResult
 from server.labs.registry import Lab
 
@@ -70,6 +71,37 @@ def _sandbox_back(runner: object, wait: float = 3.0) -> bool:
         if time.monotonic() > deadline:
             return False
         time.sleep(0.1)
+
+
+def grade_in_process(lab: Lab, code: str, runner: Runner, student_id: str,
+                     submission_id: str, seed: int | None = None) -> LabResult:
+    """Grade here, the hidden tests in this process (hidden inputs drawn from ``seed``: store
+    it, and a regrade sees the same inputs); when the sandbox itself failed under it (the
+    zygote killed or restarted mid-run: not the student's doing), retry once on the
+    restarted grader. A second failure propagates (SandboxUnavailable: the router's 503,
+    nothing stored)."""
+    try:
+        return grade(lab, code, runner, submission_id=submission_id, student_id=student_id,
+                     seed=seed)
+    except SandboxUnavailable:
+        if not _sandbox_back(runner):
+            raise
+        log.warning("grader failed during submission %s; retrying it once", submission_id)
+        return grade(lab, code, runner, submission_id=submission_id, student_id=student_id,
+                     seed=seed)
+
+
+def grade_submission(lab: Lab, code: str, runner: Runner, student_id: str,
+                     submission_id: str, seed: int | None = None) -> LabResult:
+    """Grade one submission: on the grading process when ``runner`` is the app's
+    :class:`~server.labs.host.GradingHost` (the trusted tests run there, off the web
+    process), else here (:func:`grade_in_process`: the dev tools, a worker, the tests'
+    fakes). Either way a sandbox failure is retried once, and a second one raises
+    SandboxUnavailable."""
+    if isinstance(runner, GradingHost):
+        return runner.grade(lab, code, student_id=student_id, submission_id=submission_id,
+                            seed=seed)
+    return grade_in_process(lab, code, runner, student_id, submission_id, seed)
 
 
 class Refused(Exception):
@@ -262,19 +294,8 @@ class LabService:
 
     def grade(self, lab: Lab, code: str, runner: Runner, student_id: str,
               submission_id: str, seed: int | None = None) -> LabResult:
-        """Grade (hidden inputs drawn from ``seed``: store it, and a regrade sees the same
-        inputs); when the sandbox itself failed under it (the zygote killed or restarted
-        mid-run: not the student's doing), retry once on the restarted grader. A second
-        failure propagates (SandboxUnavailable: the router's 503, nothing stored)."""
-        try:
-            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id,
-                         seed=seed)
-        except SandboxUnavailable:
-            if not _sandbox_back(runner):
-                raise
-            log.warning("grader failed during submission %s; retrying it once", submission_id)
-            return grade(lab, code, runner, submission_id=submission_id, student_id=student_id,
-                         seed=seed)
+        """Grade on ``runner`` (see :func:`grade_submission`)."""
+        return grade_submission(lab, code, runner, student_id, submission_id, seed)
 
     def shutdown(self) -> None:
         with self._lock:

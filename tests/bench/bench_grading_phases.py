@@ -14,7 +14,11 @@ milliseconds per submission, in the process that spends it:
   of each of its threads per POST: the event loop (HTTP, routing, JSON), the worker threads
   that run the token lookup, the grading threads (admission, queue, the driver without a
   sandbox) and the result writer (the SQLite commit);
-* the admission and fair queue alone (LabService, a job that does nothing).
+* the admission and fair queue alone (LabService, a job that does nothing);
+* ``--web-cpu``: the real server as served (the real sandboxed grader), each lab's reference
+  POSTed one at a time, and the CPU per submission of the web (uvicorn) process itself beside
+  that of every process below it (the grading process, its zygote and the children): what the
+  trusted grading work leaves on the web process's one core.
 
 The machine is shared: the figures are medians (sandbox) or means (HTTP) over --runs; the
 load average is printed beside them.
@@ -208,11 +212,56 @@ def profile_admission(runs: int) -> float:
     return cpu
 
 
+def profile_web_cpu(lab_ids: list[str], runs: int) -> dict[str, tuple[float, float]]:
+    """Per lab: CPU seconds per graded POST of the web process alone, and of everything
+    below it (the real server, the real sandbox, one submission at a time)."""
+    import httpx
+
+    from bench_grading import start_server, tree_cpu
+
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        proc, base = start_server("sandbox", d)
+        try:
+            with httpx.Client(base_url=base, timeout=30) as c:
+                token = c.post("/api/students", json={"name": "b"}).json()["token"]
+                h = {"Authorization": f"Bearer {token}"}
+                for lab_id in lab_ids:
+                    code = (ROOT / "labs" / lab_id / "reference.py").read_text()
+                    url = f"/api/labs/{lab_id}/submissions"
+                    for _ in range(3):
+                        assert c.post(url, json={"code": code}, headers=h).status_code == 201
+                    time.sleep(0.3)
+                    web0, all0 = proc_cpu(proc.pid), tree_cpu(proc.pid)
+                    for _ in range(runs):
+                        r = c.post(url, json={"code": code}, headers=h)
+                        assert r.status_code == 201 and r.json()["score"] == r.json()["max_score"], r.text
+                    time.sleep(0.3)
+                    web = (proc_cpu(proc.pid) - web0) / runs
+                    out[lab_id] = (web, (tree_cpu(proc.pid) - all0) / runs - web)
+        finally:
+            proc.terminate()
+            proc.wait(10)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=60)
     ap.add_argument("--lab", default="mean-vs-mode")
+    ap.add_argument("--web-cpu", action="store_true",
+                    help="only the web process's CPU per graded submission, for every lab")
     args = ap.parse_args()
+    if args.web_cpu:
+        from server.labs.registry import LAB_IDS
+        load0 = os.getloadavg()[0]
+        figures = profile_web_cpu(list(LAB_IDS), args.runs)
+        print(f"{args.runs} submissions per lab, one at a time, real server and sandbox · load "
+              f"average {load0:.1f} → {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+        print(f"  {'lab':20s} {'web process':>12s} {'below it':>12s}  (CPU ms per submission)")
+        for lab_id, (web, below) in figures.items():
+            print(f"  {lab_id:20s} {1e3 * web:12.1f} {1e3 * below:12.1f}")
+        return
     from server.labs.registry import Registry
     reg = Registry()
     reg.load_all()
