@@ -225,6 +225,11 @@ class GradingHost:
                 proc.zygote = dict(msg.get("zygote") or {})
             else:
                 proc.answer(msg)
+        with self._lock:          # first out of sight: a retry waits for the next one
+            if self._proc is proc:
+                self._proc = None
+            if not self._stopping:
+                self._reason = "the grading process ended; it is restarting"
         proc.ended()
         if self._stopping:        # stop() waits for it
             return
@@ -234,8 +239,6 @@ class GradingHost:
             code = proc.popen.wait()
         proc.close()
         with self._lock:
-            if self._proc is proc:
-                self._proc = None
             if self._stopping:
                 return
             self._reason = f"the grading process ended (exit code {code}); it is restarting"
@@ -300,12 +303,12 @@ class GradingHost:
     def _running(self, wait: float) -> _Process | None:
         deadline = time.monotonic() + wait
         with self._lock:
-            while self._proc is None and not self._stopping:
+            while (self._proc is None or self._proc.lost) and not self._stopping:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
                 self._changed.wait(left)
-            return self._proc
+            return self._proc if self._proc is not None and not self._proc.lost else None
 
     def grade(self, lab: Lab, code: str, *, student_id: str, submission_id: str,
               seed: int | None = None) -> LabResult:
