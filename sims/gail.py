@@ -150,6 +150,9 @@ class GailSim(Sim):
         self.z_expert = pairs(*rollout(expert(cfg), cfg.expert_episodes, rng, cfg))
         self.z_heldout = pairs(*rollout(expert(cfg), cfg.heldout_episodes, rng, cfg))
         self.heldout_spread = mean_distance(self.z_heldout, self.z_heldout, same=True)
+        S, A = np.meshgrid(np.linspace(*cfg.s_range, cfg.grid), np.linspace(*cfg.a_range, cfg.grid))
+        self.grid_pairs = np.column_stack([S.ravel(), A.ravel()])
+        """where D's field is sampled: rows = actions (bottom to top), columns = states"""
 
     def scene(self) -> dict:
         cfg = self.cfg
@@ -208,10 +211,7 @@ class GailSim(Sim):
 
     def state(self) -> dict:
         cfg = self.cfg
-        gs = np.linspace(*cfg.s_range, cfg.grid)
-        ga = np.linspace(*cfg.a_range, cfg.grid)
-        S, A = np.meshgrid(gs, ga)  # rows = actions (bottom to top), columns = states
-        field_ = self.D.prob(np.column_stack([S.ravel(), A.ravel()]))
+        field_ = self.D.prob(self.grid_pairs)
         z = pairs(self.S, self.A)
         return {
             "round": self.round,

@@ -13,6 +13,7 @@ and its initialisation have one definition.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,64 +73,94 @@ class Discriminator:
     A logistic D at accuracy 0.5 says only that the two means agree; the MLP sees shapes.
 
     All weights live in one flat float32 vector ``theta`` (torch's precision, and twice as fast
-    as float64 here); ``layers`` holds (W (d_in, d_out), b) views into it, and gradients use the
-    same layout."""
+    as float64 here), layer after layer, each as W (d_in, d_out) followed by b (d_out,); those
+    d_in + 1 rows are also one block (W over b) that multiplies a layer input with a row of ones
+    appended, so every layer is a single matrix product and its gradient one more.
+    ``layers`` holds (W, b) views into ``theta``; gradients use the same layout.
+
+    The passes work feature by pair ((d, N) arrays, one column a pair): a layer's output rows
+    are then the first rows of the next layer's input, written in place above its row of
+    ones. Training on N pairs reuses those arrays from step to step (allocating them afresh
+    costs about as much as the arithmetic done in them)."""
 
     def __init__(self, hidden: int = 32, lr: float = 3e-3, seed: int = 0,
                  scale: tuple[float, float] = (1.0, 1.0), shift: tuple[float, float] = (0.0, 0.0)):
         init = [w.numpy().astype(np.float32)
                 for w in to_weights(mlp(2, 1, hidden=hidden, layers=2 if hidden else 0, seed=seed))]
-        shapes = [w.T.shape for w in init[0::2]]   # torch stores (d_out, d_in)
-        self.theta = np.zeros(sum(i * o + o for i, o in shapes), dtype=np.float32)
-        self.layers = self._views(self.theta, shapes)
+        self.shapes = [w.T.shape for w in init[0::2]]   # (d_in, d_out); torch stores (d_out, d_in)
+        self.theta = np.zeros(sum((i + 1) * o for i, o in self.shapes), dtype=np.float32)
+        self._blocks = self._views(self.theta)
+        self.layers = [(B[:-1], B[-1]) for B in self._blocks]
         for (W, b), w0, b0 in zip(self.layers, init[0::2], init[1::2]):
             W[...], b[...] = w0.T, b0
         self._grad = np.zeros_like(self.theta)          # reused by every backward pass
-        self._grad_layers = self._views(self._grad, shapes)
-        self._work: dict[str, list[np.ndarray]] | None = None
+        self._grad_blocks = self._views(self._grad)
+        self._work: dict[int, _Work] = {}
         self.opt = Adam(self.theta, lr)
-        self.shift = np.asarray(shift, dtype=np.float32)
-        self.scale = np.asarray(scale, dtype=np.float32)
+        self.shift = np.asarray(shift, dtype=np.float32)[:, None]
+        self.scale = np.asarray(scale, dtype=np.float32)[:, None]
 
-    @staticmethod
-    def _views(flat: np.ndarray, shapes: list[tuple[int, int]]) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(W, b) views of each layer's stretch of a flat parameter (or gradient) vector."""
+    def _views(self, flat: np.ndarray) -> list[np.ndarray]:
+        """Each layer's (d_in + 1, d_out) block [W; b] of a flat parameter (or gradient) vector."""
         out, at = [], 0
-        for i, o in shapes:
-            W = flat[at:at + i * o].reshape(i, o)
-            b = flat[at + i * o:at + i * o + o]
-            out.append((W, b))
-            at += i * o + o
+        for i, o in self.shapes:
+            out.append(flat[at:at + (i + 1) * o].reshape(i + 1, o))
+            at += (i + 1) * o
         return out
 
-    def _normalise(self, z: np.ndarray) -> np.ndarray:
-        return (np.asarray(z, dtype=np.float32) - self.shift) / self.scale
+    def _scratch(self, n: int) -> _Work:
+        """The work arrays for passes over n pairs, kept per n (a live round uses three sizes)."""
+        work = self._work.get(n)
+        if work is None:
+            work = self._work[n] = _Work(self.shapes, n)
+        return work
 
-    def _forward(self, x: np.ndarray, out: list[np.ndarray] | None = None) -> list[np.ndarray]:
-        """x (N, 2) normalised → [x, every layer's output]; the last is the logit (N, 1).
-        ``out``: arrays to write the layers' outputs into (training reuses them every step)."""
-        hs = [x]
-        last = len(self.layers) - 1
-        for i, (W, b) in enumerate(self.layers):
-            h = np.matmul(hs[-1], W, out=None if out is None else out[i])
-            h += b
-            hs.append(np.tanh(h, out=h) if i < last else h)
-        return hs
+    def _load(self, work: _Work, *zs: np.ndarray) -> None:
+        """Normalised pairs (each z (N_k, 2), side by side) into the input rows of ``work``."""
+        x, at = work.inputs[0][:-1], 0
+        for z in zs:
+            np.subtract(np.asarray(z).T, self.shift, out=x[:, at:at + len(z)], casting="same_kind")
+            at += len(z)
+        x /= self.scale
 
-    def _scratch(self, n: int) -> dict[str, list[np.ndarray]]:
-        """Work arrays for training on n pairs: allocating them afresh each step costs about as
-        much as the arithmetic done in them."""
-        if self._work is None or len(self._work["ones"][0]) != n:
-            widths = [W.shape[1] for W, _ in self.layers]
-            self._work = {"act": [np.empty((n, w), np.float32) for w in widths],
-                          "back": [np.empty((n, w), np.float32) for w in widths[:-1]],
-                          "tanh'": [np.empty((n, w), np.float32) for w in widths[:-1]],
-                          "ones": [np.ones(n, np.float32)]}
-        return self._work
+    def _forward(self, work: _Work) -> np.ndarray:
+        """The logits (1, N) of the pairs loaded into ``work``; every layer's output stays
+        in ``work.inputs`` for the backward pass."""
+        last = len(self._blocks) - 1
+        for i, B in enumerate(self._blocks):
+            if i < last:
+                h = work.inputs[i + 1][:-1]
+                np.matmul(B.T, work.inputs[i], out=h)
+                np.tanh(h, out=h)
+            else:
+                np.matmul(B.T, work.inputs[i], out=work.logit)
+        return work.logit
+
+    def _backward(self, work: _Work, g: np.ndarray) -> np.ndarray:
+        """The gradient (``self._grad``, overwritten next call) of a loss whose gradient with
+        respect to the logits is g (1, N), after ``_forward`` on the same work arrays."""
+        for i in range(len(self._blocks) - 1, -1, -1):               # inputs[i]: layer i's input
+            np.matmul(work.inputs[i], g.T, out=self._grad_blocks[i])  # [W; b] at once
+            if i:
+                # back through W (a broadcast when g has one row: numpy's k = 1 matmul is
+                # slow), then through tanh: tanh' = 1 − tanh²
+                W, back, d_tanh = self._blocks[i][:-1], work.back[i], work.d_tanh[i]
+                h = work.inputs[i][:-1]
+                if len(g) == 1:
+                    np.multiply(W, g, out=back)
+                else:
+                    np.matmul(W, g, out=back)
+                np.multiply(h, h, out=d_tanh)
+                np.subtract(1.0, d_tanh, out=d_tanh)
+                back *= d_tanh
+                g = back
+        return self._grad
 
     def logits(self, z: np.ndarray) -> np.ndarray:
         """z (N, 2) → logit (N,)."""
-        return self._forward(self._normalise(z))[-1][:, 0]
+        work = self._scratch(len(z))
+        self._load(work, z)
+        return self._forward(work)[0].copy()
 
     def prob(self, z: np.ndarray) -> np.ndarray:
         """D(z) (N,): the probability that each pair is the expert's."""
@@ -138,52 +169,61 @@ class Discriminator:
     def loss_grad(self, z: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
         """Binary cross-entropy of D on pairs z (N, 2) with labels y (N,) (1 = expert), averaged,
         and its gradient with respect to ``theta`` (backpropagation through the MLP)."""
+        work = self._scratch(len(z))
+        self._load(work, z)
         y = np.asarray(y, dtype=np.float32)
-        logit, grad = self._logit_grad(self._normalise(z), y)
-        return _bce(logit, y), grad.copy()
-
-    def _logit_grad(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The logits (N,) and the BCE's gradient (in ``self._grad``, overwritten next call)."""
-        work = self._scratch(len(y))
-        hs = self._forward(x, work["act"])
-        logit = hs[-1][:, 0]
-        g = ((sigmoid(logit) - y) / len(y))[:, None]                  # d loss / d logit
-        for i in range(len(self.layers) - 1, -1, -1):                 # hs[i] is layer i's input
-            gW, gb = self._grad_layers[i]
-            np.matmul(hs[i].T, g, out=gW)
-            np.matmul(work["ones"][0], g, out=gb)                      # = g.sum(0), faster
-            if i:
-                # back through W (a broadcast when g has one column: numpy's k = 1 matmul is
-                # slow), then through tanh: tanh' = 1 − tanh²
-                W, back, d_tanh = self.layers[i][0], work["back"][i - 1], work["tanh'"][i - 1]
-                if g.shape[1] == 1:
-                    np.multiply(g, W[:, 0], out=back)
-                else:
-                    np.matmul(g, W.T, out=back)
-                np.multiply(hs[i], hs[i], out=d_tanh)
-                np.subtract(1.0, d_tanh, out=d_tanh)
-                back *= d_tanh
-                g = back
-        return logit, self._grad
+        logit = self._forward(work)
+        loss = _bce(logit[0], y)
+        return loss, self._backward(work, _bce_grad(logit, 1 - 2 * y, work.g)).copy()
 
     def train(self, z_expert: np.ndarray, z_policy: np.ndarray, steps: int) -> float:
         """``steps`` Adam steps on the BCE loss, expert = 1, policy = 0, equal batch sizes
         (the larger set is subsampled deterministically). Returns the last loss."""
         n = min(len(z_expert), len(z_policy))
-        x = self._normalise(np.concatenate([z_expert[:n], z_policy[:n]]))
+        work = self._scratch(2 * n)
+        self._load(work, z_expert[:n], z_policy[:n])
         y = np.concatenate([np.ones(n, np.float32), np.zeros(n, np.float32)])
+        signs = 1 - 2 * y
         loss = float("nan")
         for step in range(steps):
-            logit, grad = self._logit_grad(x, y)
+            logit = self._forward(work)
             if step == steps - 1:
-                loss = _bce(logit, y)   # the loss before this step, as an optimiser reports it
-            self.opt.step(grad)
+                loss = _bce(logit[0], y)   # the loss before this step, as an optimiser reports it
+            self.opt.step(self._backward(work, _bce_grad(logit, signs, work.g)))
         return loss
 
     def accuracy(self, z_expert: np.ndarray, z_policy: np.ndarray) -> float:
         """Balanced accuracy: mean of (share of expert pairs called expert) and
         (share of policy pairs called policy)."""
-        return 0.5 * float((self.prob(z_expert) > 0.5).mean() + (self.prob(z_policy) <= 0.5).mean())
+        work = self._scratch(len(z_expert) + len(z_policy))
+        self._load(work, z_expert, z_policy)
+        logit = self._forward(work)[0]
+        # D > 0.5 exactly where the logit is > 0 (``prob`` rounds the same way)
+        expert = sigmoid(logit[:len(z_expert)].astype(np.float64)) > 0.5
+        policy = sigmoid(logit[len(z_expert):].astype(np.float64)) <= 0.5
+        return 0.5 * float(expert.mean() + policy.mean())
+
+
+class _Work:
+    """A discriminator's work arrays for passes over n pairs: each layer's input (d_in + 1, n)
+    whose last row is ones, the logits, and per hidden layer the backward pass's buffers."""
+
+    def __init__(self, shapes: list[tuple[int, int]], n: int):
+        self.inputs = [np.ones((i + 1, n), np.float32) for i, _ in shapes]
+        self.logit = np.empty((1, n), np.float32)
+        self.g = np.empty((1, n), np.float32)
+        self.back = [np.empty((i, n), np.float32) for i, _ in shapes]
+        self.d_tanh = [np.empty((i, n), np.float32) for i, _ in shapes]
+
+
+def _bce_grad(logit: np.ndarray, signs: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """d mean BCE / d logit = (sigmoid(logit) − y) / N for logits (1, N) and ``signs`` = 1 − 2y,
+    written into ``out``: sigmoid(x) − y = (tanh(x / 2) + 1 − 2y) / 2."""
+    np.multiply(logit, 0.5, out=out)
+    np.tanh(out, out=out)
+    out += signs
+    out *= 0.5 / logit.shape[1]
+    return out
 
 
 def _bce(logit: np.ndarray, y: np.ndarray) -> float:
@@ -214,9 +254,9 @@ class GaussianPolicy:
         return p[0] + p[1] * s, np.full_like(s, np.exp(p[2]))
 
     def sample(self, s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        p = self.params
-        return (p[0] + p[1] * np.asarray(s, dtype=np.float64)) \
-            + np.exp(p[2]) * rng.standard_normal(np.shape(s))
+        theta0, theta1, log_sigma = self.params.tolist()   # floats: numpy scalars are slow
+        return (theta0 + theta1 * np.asarray(s, dtype=np.float64)) \
+            + math.exp(log_sigma) * rng.standard_normal(np.shape(s))
 
     def log_prob(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         return self.log_prob_grad(s, a)[0]
@@ -250,6 +290,8 @@ class PPOConfig:
 
 def returns_to_go(r: np.ndarray, gamma: float) -> np.ndarray:
     """r (E, T) per-step rewards → G (E, T), G_t = Σ_{t' ≥ t} γ^(t'−t) r_t'."""
+    if gamma == 1.0:   # the same sums in the same order, without a loop
+        return np.cumsum(r[:, ::-1], axis=1)[:, ::-1]
     G = np.zeros_like(r)
     running = np.zeros(len(r))
     for t in range(r.shape[1] - 1, -1, -1):
@@ -263,13 +305,31 @@ def clipped_objective(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, adv:
     """PPO's surrogate mean(min(ρ·A, clip(ρ, 1 ± ε)·A)), ρ = π(a|s) / π_old(a|s), on flat
     arrays (N,), and its gradient with respect to ``policy.params``. Where the clipped term is
     the smaller one ρ is outside the clip range, so that sample contributes no gradient."""
-    logp, dlogp = policy.log_prob_grad(s, a)
-    ratio = np.exp(logp - old_log_prob)
+    # log_prob_grad's arithmetic, written out so that each epoch makes few array operations
+    theta0, theta1, log_sigma = policy.params.tolist()
+    inv_sigma = math.exp(-log_sigma)
+    u = theta1 * s
+    u += theta0
+    np.subtract(a, u, out=u)
+    u *= inv_sigma                                                    # (a − μ)/σ
+    u2 = u * u
+    log_ratio = u2 * -0.5
+    log_ratio -= old_log_prob
+    log_ratio -= log_sigma + LOG_SQRT_2PI                             # log π − log π_old
+    ratio = np.exp(log_ratio, out=log_ratio)
     plain = ratio * adv
-    clipped = np.minimum(np.maximum(ratio, 1 - clip_coef), 1 + clip_coef) * adv
-    d_ratio = np.where(plain <= clipped, adv, 0.0)                    # ∂ min(·) / ∂ρ
+    clipped = np.minimum(ratio, 1 + clip_coef, out=ratio)
+    np.maximum(clipped, 1 - clip_coef, out=clipped)
+    clipped *= adv
+    # ∂ min(·) / ∂ρ · ρ = A·ρ where the plain term is the smaller, else 0
+    w = np.where(plain <= clipped, plain, 0.0)
+    objective = float(np.add.reduce(np.minimum(plain, clipped, out=clipped)))
+    # ∂ log π / ∂(θ₀, θ₁, log σ) = (u/σ, u·s/σ, u² − 1): the gradient is w's weighted sums
+    wu = w * u
     n = len(adv)
-    return float(np.add.reduce(np.minimum(plain, clipped))) / n, dlogp @ (d_ratio * ratio) / n
+    grad = np.array([float(np.add.reduce(wu)) * inv_sigma, float(wu @ s) * inv_sigma,
+                     float(w @ u2) - float(np.add.reduce(w))])
+    return objective / n, grad / n
 
 
 def policy_gradient_step(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, r: np.ndarray,
