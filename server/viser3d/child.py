@@ -17,6 +17,7 @@ import socket
 import sys
 import threading
 
+from .hub import DEFAULT_RATE_HZ
 from .link import pack, read_messages
 from .scene_server import SceneServer
 
@@ -71,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fd", type=int, required=True, help="this end of the app's socket pair")
     ap.add_argument("--parent", type=int, required=True, help="the app's process id")
-    ap.add_argument("--rate", type=float, default=20.0, help="viewer updates a second at most")
+    ap.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ,
+                    help="viewer updates a second at most")
     ap.add_argument("--nice", type=int, default=0, help="how much lower to run than the app")
     args = ap.parse_args(argv)
     # Ctrl-C in a terminal reaches the whole process group; the app stops this process itself

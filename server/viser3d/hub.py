@@ -34,8 +34,9 @@ log = logging.getLogger("lecture.viser")
 
 #: bytes of randomness in a room key (SPEC §9 asks for at least 128 bits)
 KEY_BYTES = 24
-#: the most scene updates a viewer gets per second (SPEC §9 caps it at 30)
-DEFAULT_RATE_HZ = 20.0
+#: the most scene updates a viewer gets per second (SPEC §9 caps it at 30): at 10 the bench's
+#: car moves 0.3 lane units (0.4 of its length) between two, the 2-D widget showing every step
+DEFAULT_RATE_HZ = 10.0
 MAX_RATE_HZ = 30.0
 #: frames of wind history kept per room for the robot's and the teacher's tracks
 MAX_HISTORY = 2000

@@ -7,9 +7,12 @@ becomes a Viser client of it and gets its own copy of the scene (``client.scene`
 shared scene stays empty, so a connection without a room id sees nothing.
 
 ``apply(msg)`` takes the app's messages (``link.py``): it only stores the latest state and
-raises a version. A pump thread wakes at most ``rate_hz`` times a second and, for every room
-whose state changed, updates each viewer's scene; Viser then encodes and sends on its own
-thread. All of it costs this process's CPU, not the app's.
+raises a version. A pump thread wakes at most ``rate_hz`` times a second and hands the viewers
+whose room changed to Viser's own event-loop thread, which updates each one's scene (inside
+``client.atomic()``: one message window a viewer) and then encodes and sends it. Updating on
+that thread, all viewers in one hop, spares the GIL hand-over (and the wake-up of Viser's
+loop) after every viewer that updating from the pump thread cost, about half the process's
+CPU. All of it costs this process's CPU, not the app's.
 """
 from __future__ import annotations
 
@@ -77,6 +80,7 @@ class SceneServer:
         self._pump_thread: threading.Thread | None = None
         self.updates = 0          # viewer updates sent
         self.frames = 0           # frames taken from the app
+        self.update_cpu = 0.0     # CPU seconds spent making viewer updates (Viser sends them)
 
     # ---- lifecycle ------------------------------------------------------------------------
     def start(self) -> None:
@@ -125,6 +129,7 @@ class SceneServer:
             viewers = sum(len(r.viewers) for r in self.rooms.values())
             rooms = sorted(self.rooms)
         return {"t": "stats", "updates": self.updates, "frames": self.frames, "rooms": rooms,
+                "update_cpu_s": self.update_cpu,
                 "viewers": viewers, "port": self.port, "host": self.host,
                 "share_tunnel": getattr(self.server, "_share_tunnel", None) is not None}
 
@@ -223,6 +228,19 @@ class SceneServer:
                 work = [(room, cid, view) for room in self.rooms.values()
                         for cid, view in room.viewers.items()
                         if room.shown.get(cid) != room.version]
+            if not work:
+                continue
+            done = threading.Event()
+            try:
+                self.server.get_event_loop().call_soon_threadsafe(self._update, work, done)
+            except RuntimeError:      # Viser's loop has stopped: so are we
+                return
+            done.wait(5.0)
+
+    def _update(self, work: list, done: threading.Event) -> None:
+        """Every due viewer's update, on Viser's own loop thread."""
+        began = time.thread_time()
+        try:
             for room, cid, view in work:
                 version = room.version
                 try:
@@ -232,3 +250,6 @@ class SceneServer:
                     log.debug("a 3-D update failed (viewer gone?)", exc_info=True)
                 room.shown[cid] = version
                 self.updates += 1
+        finally:
+            self.update_cpu += time.thread_time() - began
+            done.set()

@@ -217,7 +217,9 @@ class BenchView(SceneView):
                          np.float32)
         self.cross = sc.add_line_segments("/failure", cross, RED, thickness=0.09, visible=False)
         self._trail_len = -1
-        self._plan: Any = None
+        self._plan: Any = ()      # never a plan: the first update settles what is shown
+        self._plan_shown = False
+        self._failed = False
         self._label: str | None = None
         self._pose: tuple[float, float, float] | None = None
 
@@ -260,18 +262,23 @@ class BenchView(SceneView):
                 self.trail.points = polyline_segments(pts3)
             self._trail_len = n
         plan = st.get("plan") or []
-        if plan is not self._plan:
+        # a chunk method plans anew every few steps; states come decoded from the app, so a
+        # plan is compared by value
+        if plan != self._plan:
             self._plan = plan
-            if len(plan) >= 2:
+            shown = len(plan) >= 2
+            if shown:
                 pts3 = np.concatenate([np.asarray(plan, np.float32),
                                        np.full((len(plan), 1), 0.06, np.float32)], 1)
                 self.plan_dots.points = pts3
                 self.plan_line.points = polyline_segments(pts3)
-            self.plan_dots.visible = self.plan_line.visible = len(plan) >= 2
+            if shown != self._plan_shown:
+                self.plan_dots.visible = self.plan_line.visible = self._plan_shown = shown
         failed = bool(st.get("failure"))
-        if failed:
-            self.cross.position = (x, y, 0.0)
-        self.cross.visible = failed
+        if failed != self._failed:
+            if failed:
+                self.cross.position = (x, y, 0.0)
+            self.cross.visible = self._failed = failed
         self.show_status(snap)
 
 

@@ -27,6 +27,8 @@ import argparse
 import asyncio
 import json
 import os
+import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -85,8 +87,9 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
                 viewer = asyncio.ensure_future(watch(base, msg["data"]["url"], stop, stats))
             ready.append(1)
             await go.wait()                        # every session runs from the same moment
+            t_run = time.perf_counter()
             await ws.send(json.dumps({"type": "run", "fps": fps}))
-            last, end = None, time.perf_counter() + seconds
+            last, end = None, t_run + seconds
             while True:
                 raw = await ws.recv()
                 now = time.perf_counter()
@@ -100,6 +103,8 @@ async def one_session(base: str, sim: str, seconds: float, fps: float, watched: 
                     continue
                 if last is not None:
                     stats["gaps"].append(now - last)
+                elif not stats["first"]:
+                    stats["first"].append(now - t_run)
                 last = now
                 stats["frames"] += 1
                 stats["bytes"] += len(raw)
@@ -118,8 +123,9 @@ def q(xs: list[float], p: float) -> float:
 
 
 async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fps: float,
-                  watch_sim: str, mixed: int, pids: dict[str, int]) -> dict:
-    per = [{"gaps": [], "frames": 0, "bytes": 0, "dropped": 0, "errors": [],
+                  watch_sim: str, mixed: int, pids: dict[str, int],
+                  spy: str | None = None) -> dict:
+    per = [{"gaps": [], "first": [], "frames": 0, "bytes": 0, "dropped": 0, "errors": [],
             "viewer_frames": 0, "viewer_bytes": 0} for _ in range(n)]
     gate, go, ready = asyncio.Semaphore(8), asyncio.Event(), []
     # the first `mixed` sessions are 3-D-capable ones (watched or not, the mix is the same)
@@ -130,9 +136,16 @@ async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fp
         await asyncio.sleep(0.2)
     await asyncio.sleep(1.0)                       # the 3-D pages have connected
     cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+    threads0 = {name: thread_cpu(pid) for name, pid in pids.items()}
+    spies = [spy_on(pid, f"{spy}-{name}.txt", seconds) for name, pid in pids.items()] if spy else []
     go.set()
     await asyncio.gather(*tasks)
+    for proc in spies:
+        proc.wait()
     cpu = {name: cpu_seconds(pid) - cpu0[name] for name, pid in pids.items()}
+    threads = {name: by_thread_name(pid, threads0[name], thread_cpu(pid))
+               for name, pid in pids.items()}
+    firsts = sorted(f for s in per for f in s["first"])
     gaps = sorted(g for s in per for g in s["gaps"])
     # the 3-D-capable sessions (watched in the +3-D runs), compared across runs
     watched = sorted(g for s in per[:max(watchers, mixed)] for g in s["gaps"])
@@ -140,6 +153,8 @@ async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fp
     return {"frames_per_s": frames / seconds, "seconds": seconds,
             "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
             "watched_p99_ms": q(watched, 0.99),
+            "first_p50_ms": q(firsts, 0.5), "first_p99_ms": q(firsts, 0.99),
+            "first_max_ms": q(firsts, 1.0), "threads": threads,
             "dropped": sum(s["dropped"] for s in per),
             "mean_frame_bytes": sum(s["bytes"] for s in per) / max(1, frames),
             "app_cpu_us_per_frame": cpu.get("app", float("nan")) / max(1, frames) * 1e6,
@@ -149,6 +164,56 @@ async def measure(base: str, sim: str, n: int, watchers: int, seconds: float, fp
             "viewer_kb_per_s": sum(s["viewer_bytes"] for s in per) / seconds / 1024,
             "load": os.getloadavg()[0],
             "errors": [e for s in per for e in s["errors"]][:3]}
+
+
+def py_spy() -> str | None:
+    return shutil.which("py-spy") or shutil.which("py-spy", path=str(Path(PY).parent))
+
+
+def spy_on(pid: int, out: str, seconds: float) -> subprocess.Popen:
+    """``py-spy record`` of a process for ``seconds``, per thread, as collapsed stacks."""
+    spy = py_spy()
+    if spy is None:
+        raise SystemExit("--spy needs py-spy")
+    return subprocess.Popen([spy, "record", "--pid", str(pid), "--duration", str(int(seconds)),
+                             "--rate", "200", "--threads", "--format", "raw", "--output", out,
+                             "--nonblocking"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def thread_cpu(pid: int) -> dict[int, float]:
+    """CPU seconds so far of each thread of a process (thread id → seconds)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def thread_names(pid: int) -> dict[int, str]:
+    """Python's names of a process's threads (``py-spy dump``, if it is installed), else {}."""
+    spy = py_spy()
+    if spy is None:
+        return {}
+    try:
+        dump = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True, text=True,
+                              timeout=30).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return {}
+    return {int(m[1]): m[2] for m in re.finditer(r'^Thread (\d+) \([^)]*\): "([^"]*)"', dump, re.M)}
+
+
+def by_thread_name(pid: int, before: dict[int, float], after: dict[int, float]) -> dict[str, float]:
+    """CPU seconds between two ``thread_cpu`` readings, summed per thread name (pool threads
+    together)."""
+    names = thread_names(pid)
+    out: dict[str, float] = {}
+    for tid, t in after.items():
+        name = re.sub(r"[-_]\d+(_\d+)?$", "", names.get(tid, f"thread {tid}"))
+        out[name] = out.get(name, 0.0) + t - before.get(tid, 0.0)
+    return {k: v for k, v in sorted(out.items(), key=lambda kv: -kv[1]) if v > 0}
 
 
 def scene_process_of(app_pid: int) -> int | None:
@@ -174,6 +239,13 @@ def line(name: str, r: dict, n: int, fps: float) -> None:
           f" | dropped {r['dropped']} | app CPU {r['app_cpu_us_per_frame']:4.0f} µs/frame"
           f" ({r['app_cpu_s'] / r['seconds'] * 100:3.0f}% of a core)"
           f"{scene} | load {r['load']:.1f}", flush=True)
+    if "first_p50_ms" in r:
+        print(f"        first frame after run: p50 {r['first_p50_ms']:.1f} ms, p99 "
+              f"{r['first_p99_ms']:.1f} ms, max {r['first_max_ms']:.1f} ms")
+    for proc, threads in r.get("threads", {}).items():
+        shares = ", ".join(f"{name} {t / r['seconds'] * 100:.0f}%" for name, t in threads.items()
+                           if t / r["seconds"] >= 0.005)
+        print(f"        {proc} threads (% of a core): {shares}")
     for e in r["errors"]:
         print("        error:", e)
 
@@ -189,6 +261,8 @@ def main() -> None:
                     help="the sim of the sessions that are (in the +3-D runs) watched in 3-D")
     ap.add_argument("--rounds", type=int, default=1, help="2-D / +3-D pairs on the same server")
     ap.add_argument("--no-bare", action="store_true", help="skip the bare WebSocket baseline")
+    ap.add_argument("--spy", metavar="PREFIX",
+                    help="py-spy record each run of each process to PREFIX-<run>-<process>.txt")
     ap.add_argument("--profile", metavar="FILE",
                     help="run the app under cProfile (its event loop's thread) and write the stats")
     args = ap.parse_args()
@@ -221,11 +295,12 @@ def main() -> None:
             scenes = scene_process_of(server.pid)
             if scenes is not None:
                 pids["scenes"] = scenes
-            for _ in range(args.rounds):
+            for i in range(args.rounds):
                 for name, w in (("2-D", 0), ("+3-D", watchers)):
+                    spy = f"{args.spy}-{i}{'-3d' if w else '-2d'}" if args.spy else None
                     runs.append((name, asyncio.run(measure(
                         base, args.sim, args.sessions, w, args.seconds, args.fps,
-                        args.watch_sim, mixed, pids))))
+                        args.watch_sim, mixed, pids, spy))))
         finally:
             server.terminate()
             server.wait()
@@ -265,8 +340,9 @@ def main() -> None:
         bare["scene_cpu_s"] = float("nan")
         line("bare", bare, args.sessions, args.fps)
     for name, r in runs:
-        ok = r["gap_p99_ms"] <= 100 and r["dropped"] == 0
-        print(f"  target (p99 gap ≤ 100 ms, none dropped), {name}: {'met' if ok else 'NOT met'}")
+        ok = r["gap_p99_ms"] <= 100 and r["dropped"] == 0 and r["first_p50_ms"] <= 50
+        print(f"  target (p99 gap ≤ 100 ms, none dropped, first frame p50 ≤ 50 ms), {name}: "
+              f"{'met' if ok else 'NOT met'}")
 
 
 if __name__ == "__main__":
