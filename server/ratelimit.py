@@ -38,6 +38,8 @@ class MemoryRateLimiter:
     """Token buckets in a dict; thread-safe; idle full buckets are dropped as it grows."""
 
     PRUNE_AT = 10_000
+    #: no I/O: callers may spend a request on the event loop
+    in_memory = True
 
     def __init__(self, limit: str, clock: Callable[[], float] = time.monotonic):
         self.capacity, self.period = parse(limit)

@@ -1,11 +1,13 @@
 from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import BaseModel, ConfigDict, StrictInt
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy import bindparam, func, insert, select
+from starlette.concurrency import run_in_threadpool
 
 from .. import content
-from ..auth import current_student, rate_limited
-from ..db import QuizAttempt, Student, get_db
+from ..auth import bearer, rate_limited, require_caller, token_of
+from ..db import QuizAttempt, utcnow
 from .errors import errors
 
 router = APIRouter(prefix="/api/quizzes", tags=["quizzes"], responses=errors(422))
@@ -37,20 +39,34 @@ def list_quizzes() -> list[dict]:
 
 @router.post("/{quiz_id}/answers", response_model=Feedback,
              responses=errors(401, 404, 429, _429="too many answers from this student"))
-def answer(quiz_id: str, body: Answer, request: Request,
-           student: Student = Depends(current_student),
-           db: Session = Depends(get_db)) -> Feedback:
-    """Answer a quiz; every attempt is kept (the first one counts in the gradebook)."""
-    rate_limited("quiz", student.id, request, "quiz answers")
-    try:
-        quiz = content.quiz(quiz_id)
-    except KeyError:
-        raise HTTPException(404, f"There is no quiz {quiz_id!r}; GET /api/quizzes lists them.") from None
-    if not 0 <= body.choice < len(quiz.choices):
-        raise HTTPException(422, f"choice must be an index from 0 to {len(quiz.choices) - 1}.")
-    correct = body.choice == quiz.answer
-    db.add(QuizAttempt(student_id=student.id, quiz_id=quiz_id, choice=body.choice, correct=correct))
-    db.commit()
-    attempt = db.scalar(select(func.count()).select_from(QuizAttempt).where(
-        QuizAttempt.student_id == student.id, QuizAttempt.quiz_id == quiz_id))
-    return Feedback(correct=correct, explanation=quiz.explanations[body.choice], attempt=attempt or 1)
+async def answer(quiz_id: str, body: Answer, request: Request,
+                 creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> JSONResponse:
+    """Answer a quiz; every attempt is kept (the first one counts in the gradebook). The
+    answer is stored (committed) before the feedback is sent."""
+    return JSONResponse(await run_in_threadpool(_answer, request, token_of(creds), quiz_id,
+                                                body.choice))
+
+
+_ATTEMPTS = select(func.count()).select_from(QuizAttempt).where(
+    QuizAttempt.student_id == bindparam("sid"), QuizAttempt.quiz_id == bindparam("quiz"))
+
+
+def _answer(request: Request, token: str | None, quiz_id: str, choice: int) -> dict:
+    """Check, store and count one answer: all on one worker thread, in one transaction."""
+    with request.app.state.db.engine.connect() as conn:
+        student = require_caller(request, conn, token)
+        rate_limited("quiz", student.id, request, "quiz answers")
+        try:
+            quiz = content.quiz(quiz_id)
+        except KeyError:
+            raise HTTPException(404, f"There is no quiz {quiz_id!r}; GET /api/quizzes lists "
+                                     f"them.") from None
+        if not 0 <= choice < len(quiz.choices):
+            raise HTTPException(422, f"choice must be an index from 0 to {len(quiz.choices) - 1}.")
+        correct = choice == quiz.answer
+        conn.execute(insert(QuizAttempt).values(student_id=student.id, quiz_id=quiz_id,
+                                                choice=choice, correct=correct,
+                                                created_at=utcnow()))
+        attempt = conn.execute(_ATTEMPTS, {"sid": student.id, "quiz": quiz_id}).scalar()
+        conn.commit()   # durable (synchronous=FULL) before the answer is acknowledged
+    return {"correct": correct, "explanation": quiz.explanations[choice], "attempt": attempt or 1}

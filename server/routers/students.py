@@ -3,15 +3,20 @@ caller's identity and progress (SPEC §4, §8)."""
 from __future__ import annotations
 
 import hmac
+from typing import Iterable
 
 from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy import Connection, bindparam, func, insert, select, update
+from starlette.concurrency import run_in_threadpool
 
 from .. import content
-from ..auth import current_student, hash_token, new_token, rate_limited
-from ..db import ChapterVisit, QuizAttempt, SimRun, Student, Submission, get_db, utcnow
+from ..auth import (bearer, forget_student, hash_token, new_token, rate_limited, require_caller,
+                    token_of)
+from ..db import ChapterVisit, QuizAttempt, SimRun, Student, Submission, new_id, utcnow
+from .chapters import visit_recorder
 from .errors import errors
 
 router = APIRouter(prefix="/api", tags=["students"], responses=errors(422))
@@ -29,17 +34,31 @@ class Created(BaseModel):
     token: str
 
 
-def register_limit(request: Request) -> None:
+async def register_limit(request: Request) -> None:
     """Student creation is rate limited per client address (SPEC §8)."""
     address = request.client.host if request.client else "unknown"
-    rate_limited("register", address, request, "new students from your address")
+    await rate_limited_async("register", address, request, "new students from your address")
+
+
+async def rate_limited_async(name: str, key: str, request: Request, what: str) -> None:
+    """:func:`rate_limited` on the event loop when the limiter keeps its buckets in memory,
+    else on a worker thread (a limiter shared through the database does I/O)."""
+    limiter = request.app.state.rate_limits.get(name)
+    if getattr(limiter, "in_memory", False):
+        rate_limited(name, key, request, what)
+    else:
+        await run_in_threadpool(rate_limited, name, key, request, what)
+
+
+_ROSTER = select(Student.id, Student.name, Student.join_hash, Student.joined_at) \
+    .where(Student.join_hash == bindparam("digest"))
 
 
 @router.post("/students", status_code=201, response_model=Created,
              dependencies=[Depends(register_limit)],
              responses=errors(403, 429, _403="class mode: a wrong or missing join code",
                               _429="too many registrations from this address"))
-def create_student(body: NewStudent, request: Request, db: Session = Depends(get_db)) -> Created:
+async def create_student(body: NewStudent, request: Request) -> JSONResponse:
     """Register a student; the token is shown once — keep it (the browser stores it).
 
     ``join_code`` may be the class's join code or a student's personal code from the roster
@@ -47,40 +66,63 @@ def create_student(body: NewStudent, request: Request, db: Session = Depends(get
     progress), with a fresh token; the token given out before for that student stops working.
     """
     code = (body.join_code or "").strip()
-    if code:
-        roster = db.scalar(select(Student).where(Student.join_hash == hash_token(code)))
-        if roster is not None and hmac.compare_digest(roster.join_hash or "", hash_token(code)):
-            token = new_token()
-            roster.token_hash = hash_token(token)
-            roster.joined_at = roster.joined_at or utcnow()
-            db.commit()
-            return Created(id=roster.id, name=roster.name, token=token)
-    if request.app.state.settings.class_mode:
-        expected = getattr(request.app.state, "join_code", None)
-        if not code or not expected or not hmac.compare_digest(code.encode(), expected.encode()):
-            raise HTTPException(403, "This class needs its join code: ask your instructor "
-                                     "for it or use your personal join link.")
-    token = new_token()
-    student = Student(name=body.name.strip() or "Student", token_hash=hash_token(token))
-    db.add(student)
-    db.commit()
-    return Created(id=student.id, name=student.name, token=token)
+    if not code and request.app.state.settings.class_mode:
+        raise HTTPException(403, CLASS_NEEDS_CODE)
+    created = await run_in_threadpool(_register, request, body.name, code)
+    return JSONResponse(created, status_code=201)
 
 
-def progress_of(db: Session, student_id: str) -> dict:
+CLASS_NEEDS_CODE = ("This class needs its join code: ask your instructor for it or use your "
+                    "personal join link.")
+
+
+def _register(request: Request, name: str, code: str) -> dict:
+    """The new (or roster) student, stored (committed) before it is returned."""
+    with request.app.state.db.engine.begin() as conn:
+        if code:
+            digest = hash_token(code)
+            roster = conn.execute(_ROSTER, {"digest": digest}).first()
+            if roster is not None and hmac.compare_digest(roster.join_hash or "", digest):
+                token = new_token()
+                conn.execute(update(Student).where(Student.id == roster.id).values(
+                    token_hash=hash_token(token), joined_at=roster.joined_at or utcnow()))
+                forget_student(request, roster.id)   # the token given out before stops working
+                return {"id": roster.id, "name": roster.name, "token": token}
+        if request.app.state.settings.class_mode:
+            expected = getattr(request.app.state, "join_code", None)
+            if not code or not expected or not hmac.compare_digest(code.encode(),
+                                                                   expected.encode()):
+                raise HTTPException(403, CLASS_NEEDS_CODE)
+        token, student_id = new_token(), new_id()
+        name = name.strip() or "Student"
+        conn.execute(insert(Student).values(id=student_id, name=name,
+                                            token_hash=hash_token(token), created_at=utcnow()))
+    return {"id": student_id, "name": name, "token": token}
+
+
+_OPENED = select(ChapterVisit.chapter_id).where(ChapterVisit.student_id == bindparam("sid"))
+_RUNS = select(SimRun.sim_id, SimRun.runs).where(SimRun.student_id == bindparam("sid"))
+_ATTEMPTS = select(QuizAttempt.quiz_id, QuizAttempt.choice, QuizAttempt.correct) \
+    .where(QuizAttempt.student_id == bindparam("sid")).order_by(QuizAttempt.id)
+_LABS = select(Submission.lab_id, func.max(Submission.score), func.count()) \
+    .where(Submission.student_id == bindparam("sid")).group_by(Submission.lab_id)
+
+
+def progress_of(conn: Connection, student_id: str, opened_too: Iterable[int] = ()) -> dict:
     """Chapters opened, sims run (per sim), quiz attempts (the first one's choice kept) and the
-    lab submissions with their best scores, of one student."""
-    opened = sorted(db.scalars(select(ChapterVisit.chapter_id)
-                               .where(ChapterVisit.student_id == student_id)))
-    runs = dict(db.execute(select(SimRun.sim_id, SimRun.runs)
-                           .where(SimRun.student_id == student_id)).all())
+    lab submissions with their best scores, of one student. ``opened_too``: chapters opened
+    whose visits are not written yet (taken before these statements run)."""
+    p = {"sid": student_id}
+    # plain rows of statements built once: this runs for every page a student opens
+    opened = sorted(set(conn.execute(_OPENED, p).scalars()) | set(opened_too))
+    runs = {sim: n for sim, n in conn.execute(_RUNS, p)}
     quizzes: dict[str, dict] = {}
-    # plain rows, not ORM objects: this runs for every page a student opens
-    attempts = db.execute(select(QuizAttempt.quiz_id, QuizAttempt.choice, QuizAttempt.correct)
-                          .where(QuizAttempt.student_id == student_id).order_by(QuizAttempt.id))
-    for quiz_id, choice, correct in attempts:
-        q = quizzes.setdefault(quiz_id, {"attempts": 0, "correct": False,
-                                         "first_choice": choice, "first_correct": correct})
+    for quiz_id, choice, correct in conn.execute(_ATTEMPTS, p):
+        correct = bool(correct)
+        q = quizzes.get(quiz_id)
+        if q is None:
+            q = quizzes[quiz_id] = {"attempts": 0, "correct": False, "first_choice": choice,
+                                    "first_correct": correct}
         q["attempts"] += 1
         q["correct"] = q["correct"] or correct
         q["last_choice"] = choice
@@ -90,9 +132,7 @@ def progress_of(db: Session, student_id: str) -> dict:
             q["explanation"] = content.quiz(quiz_id).explanations[q["last_choice"]]
         except (KeyError, IndexError):
             pass
-    rows = db.execute(select(Submission.lab_id, func.max(Submission.score), func.count())
-                      .where(Submission.student_id == student_id)
-                      .group_by(Submission.lab_id)).all()
+    rows = conn.execute(_LABS, p).all()
     return {"chapters_opened": opened, "sims_run": sorted(runs), "sim_runs": runs,
             "quizzes": quizzes, "labs": {lab: best for lab, best, _ in rows},
             "lab_submissions": {lab: n for lab, _, n in rows}}
@@ -132,20 +172,45 @@ class Me(BaseModel):
     progress: Progress
 
 
+def _unwritten_visits(request: Request, token: str | None) -> dict[str, list[int]]:
+    """Visits not written yet, per student (taken on the event loop, before the statements)."""
+    out: dict[str, list[int]] = {}
+    if token:
+        for sid, chapter in visit_recorder(request.app.state).pending():
+            out.setdefault(sid, []).append(chapter)
+    return out
+
+
+def _me(request: Request, token: str | None, pending: dict[str, list[int]],
+        new_name: str | None = None) -> dict:
+    """The caller's identity and progress (renamed first when ``new_name`` is given)."""
+    with request.app.state.db.engine.connect() as conn:
+        caller = require_caller(request, conn, token)
+        name = caller.name
+        if new_name is not None:
+            name = new_name.strip()
+            if not name:
+                raise HTTPException(422, "name: give at least one visible character")
+            conn.execute(update(Student).where(Student.id == caller.id).values(name=name))
+            conn.commit()
+            forget_student(request, caller.id)
+        return {"id": caller.id, "name": name, "email": caller.email,
+                "progress": progress_of(conn, caller.id, pending.get(caller.id, []))}
+
+
 @router.patch("/me", response_model=Me, responses=errors(401))
-def rename(body: Rename, student: Student = Depends(current_student),
-           db: Session = Depends(get_db)) -> dict:
+async def rename(body: Rename, request: Request,
+                 creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> JSONResponse:
     """Change the caller's display name; progress is kept."""
-    name = body.name.strip()
-    if not name:
-        raise HTTPException(422, "name: give at least one visible character")
-    db.merge(student).name = name
-    db.commit()
-    return me(student=student, db=db) | {"name": name}
+    token = token_of(creds)
+    return JSONResponse(await run_in_threadpool(_me, request, token,
+                                                _unwritten_visits(request, token), body.name))
 
 
 @router.get("/me", response_model=Me, responses=errors(401))
-def me(student: Student = Depends(current_student), db: Session = Depends(get_db)) -> dict:
+async def me(request: Request,
+             creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> JSONResponse:
     """The caller's identity and progress."""
-    return {"id": student.id, "name": student.name, "email": student.email,
-            "progress": progress_of(db, student.id)}
+    token = token_of(creds)
+    return JSONResponse(await run_in_threadpool(_me, request, token,
+                                                _unwritten_visits(request, token)))
