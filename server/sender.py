@@ -1,15 +1,21 @@
-"""One socket's sends, bounded in time without a timer per send.
+"""One socket's sends: in order, bounded in time without a timer per send, and written on the
+caller's own turn when they can be.
 
 A client that stops reading fills its socket; the transport then stops taking bytes and a
 send waits. The server must not buffer without bound, so a send that has waited over the
 bound raises ``SlowClient`` and the session ends. The check is a watchdog task per socket,
 waking a few times per bound, not ``asyncio.timeout`` around each send: under a class that
 is 6000 sends a second, and a send is otherwise little more than the transport's write.
+
+``send_nowait`` is the frame path (``server.pacer``): the send runs on the caller's turn,
+with no task and no trip through the event loop, which is all it needs while the transport
+takes bytes; only a send that has to wait becomes a task, finishing where it stopped.
 """
 from __future__ import annotations
 
 import asyncio
 import time
+from typing import Any, Coroutine
 
 from starlette.websockets import WebSocket, WebSocketState
 
@@ -21,37 +27,100 @@ class SlowClient(Exception):
     """The client did not take a message within the bound."""
 
 
+async def _resumed(coro: Coroutine[Any, Any, Any], awaiting: Any) -> None:
+    """Finish a coroutine started by hand (``coro.send(None)``) that stopped on ``awaiting``
+    (what it yielded: a future, or None for a bare yield) — a task's steps, taken over."""
+    while True:
+        error: BaseException | None = None
+        try:
+            if awaiting is None:
+                await asyncio.sleep(0)
+            else:   # taken over from the step that saw it, as a task's step takes it
+                awaiting._asyncio_future_blocking = False
+                await awaiting
+        except BaseException as e:   # its outcome (or this task's cancellation) goes in
+            error = e
+        try:
+            awaiting = coro.send(None) if error is None else coro.throw(error)
+        except StopIteration:
+            return
+
+
 class Sender:
-    """Sends text frames on ``ws`` one at a time; ``watch()`` (run as a task beside the
-    session) cancels a send stuck for over ``timeout`` seconds, which then raises
+    """Sends text frames on ``ws`` one at a time, in order; ``watch()`` (run as a task beside
+    the session) cancels a send stuck for over ``timeout`` seconds, which then raises
     ``SlowClient`` where it was awaited."""
 
     def __init__(self, ws: WebSocket, timeout: float):
         self.ws = ws
         self.timeout = timeout
-        self._lock = asyncio.Lock()
+        #: done once the last send queued so far has gone (None: nothing queued)
+        self._tail: asyncio.Future | None = None
         # the send under way: since when (monotonic s) and in which task
         self._since: float | None = None
         self._task: asyncio.Task | None = None
         self._stuck = False
 
+    @property
+    def busy(self) -> bool:
+        """A send is queued or waiting for the transport."""
+        return self._tail is not None
+
     async def send(self, text: str) -> None:
-        async with self._lock:
-            if self.ws.application_state != WebSocketState.CONNECTED:
-                return
-            self._since, self._task = time.monotonic(), asyncio.current_task()
-            try:
-                await self.ws.send_text(text)
-            except asyncio.CancelledError:
-                if not self._stuck:
-                    raise
-                self._stuck = False
-                task = asyncio.current_task()
-                if task is not None:
-                    task.uncancel()      # this cancellation was ours: it ends as SlowClient
-                raise SlowClient(f"no message taken for {self.timeout:g} s") from None
-            finally:
-                self._since = self._task = None
+        prev, mine = self._tail, asyncio.get_running_loop().create_future()
+        self._tail = mine
+        try:
+            if prev is not None and not prev.done():
+                await asyncio.wait({prev})          # never cancels the send before it
+            if self.ws.application_state == WebSocketState.CONNECTED:
+                await self._watched(self.ws.send_text(text))
+        finally:
+            self._release(mine)
+
+    def send_nowait(self, text: str) -> asyncio.Task | None:
+        """Send ``text`` now, on the caller's turn: None once it is written (or the socket is
+        closed). A send that must wait — for the transport, or for sends queued before it —
+        goes on as the returned task; its exception (``SlowClient``, a disconnect) is the
+        caller's to collect."""
+        if self._tail is not None:
+            return asyncio.ensure_future(self.send(text))
+        if self.ws.application_state != WebSocketState.CONNECTED:
+            return None
+        coro = self.ws.send_text(text)
+        try:
+            awaiting = coro.send(None)
+        except StopIteration:
+            return None
+        mine = self._tail = asyncio.get_running_loop().create_future()
+        return asyncio.ensure_future(self._finish(coro, awaiting, mine))
+
+    async def _finish(self, coro: Coroutine[Any, Any, Any], awaiting: Any,
+                      mine: asyncio.Future) -> None:
+        try:
+            await self._watched(_resumed(coro, awaiting))
+        finally:
+            self._release(mine)
+
+    def _release(self, mine: asyncio.Future) -> None:
+        if not mine.done():
+            mine.set_result(None)
+        if self._tail is mine:
+            self._tail = None
+
+    async def _watched(self, send: Coroutine[Any, Any, Any]) -> None:
+        self._since, self._task = time.monotonic(), asyncio.current_task()
+        try:
+            await send
+        except asyncio.CancelledError:
+            if not self._stuck:
+                raise
+            self._stuck = False
+            task = asyncio.current_task()
+            if task is not None:
+                task.uncancel()      # this cancellation was ours: it ends as SlowClient
+            raise SlowClient(f"no message taken for {self.timeout:g} s") from None
+        finally:
+            self._since = self._task = None
 
     async def watch(self) -> None:
         every = max(0.01, self.timeout * WATCH_FRACTION)

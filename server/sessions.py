@@ -1,9 +1,10 @@
 """The session runner: paces one sim over one WebSocket (SPEC §5).
 
 One ``SimSession`` per connection. A receive loop parses every client message and answers
-errors without dropping the socket; a run task steps the sim and sends frames at the
-requested rate; long commands (``evaluate``) run on a worker thread against a private copy
-of the sim so the live episode keeps streaming. Everything is torn down on disconnect.
+errors without dropping the socket; the loop's pacer (``server.pacer``) steps the running
+episode and sends its frames at the requested rate; long commands (``evaluate``) run on a
+worker thread against a private copy of the sim so the live episode keeps streaming
+(``server.session_commands``). Everything is torn down on disconnect.
 
 The sim validates its own params and command arguments (``sims.base``); the runner only maps
 its errors to protocol codes. Two extension points (docs/SIM_GUIDE.md):
@@ -15,10 +16,13 @@ its errors to protocol codes. Two extension points (docs/SIM_GUIDE.md):
 * ``server_commands``: commands the server answers instead of the sim (``ServerCommand``),
   published in the manifest with ``server: true``.
 
-The frame path is short (a class's 6000 frames a second share one core): no timer per
-send (``server.sender``), observers looked up once per hook, ``ready`` built once per sim
-(``server.first_messages``). A sim with a heavy step (``Sim.threaded_step``) steps on a
-worker thread, one step at a time per session, so other sessions' frames go on meanwhile.
+The frame path is short (a class's 6000 frames a second share one core): one tick task per
+event loop steps every running session due (``server.pacer``: no task or timer per session),
+each frame is written on that turn without a timer per send (``server.sender``), the first
+frame of a run goes from the ``run`` handler itself, observers are looked up once per hook,
+``ready`` is built once per sim (``server.first_messages``). A sim with a heavy step
+(``Sim.threaded_step``) steps on a worker thread from a run task of its own, one step at a
+time per session, so other sessions' frames go on meanwhile; so does a run at ``fps`` 0.
 """
 from __future__ import annotations
 
@@ -28,18 +32,18 @@ import logging
 import secrets
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from typing import Any, Awaitable, Callable
 
 from starlette.types import Message
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
-from sims.base import CommandError, ParamError, Sim
+from sims.base import ParamError, Sim
 
 from . import protocol as P
 from .first_messages import manifest_with, ready_of, scene_of
+from .pacer import Pacer, pacer
 from .sender import Sender, SlowClient
+from .session_commands import CommandCancelled, ServerCommand, SessionCommands
 from .threaded_steps import ThreadedSteps
 
 __all__ = ["CommandCancelled", "Phase", "ServerCommand", "SimSession", "SlowClient",
@@ -47,18 +51,9 @@ __all__ = ["CommandCancelled", "Phase", "ServerCommand", "SimSession", "SlowClie
 
 log = logging.getLogger("lecture.sessions")
 
-#: evaluations and other commands share a small pool: the event loop keeps the frames going
-_command_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sim-command")
-
 #: a send that cannot be written for this long (the client stopped reading its socket and the
 #: transport's buffer is full) ends the session: the server never buffers without bound
 SEND_TIMEOUT_S = 10.0
-
-
-class CommandCancelled(Exception):
-    """Raised in a command's worker thread at its next progress report once its session has
-    gone: the work stops instead of running on for nobody."""
-
 
 EPISODE_OVER = "the episode has ended; send reset to start another"
 
@@ -69,24 +64,7 @@ class Phase(enum.Enum):
     DONE = "done"        # episode ended; needs a reset
 
 
-@dataclass(frozen=True)
-class ServerCommand:
-    """A command handled by the server for one sim's sockets.
-
-    ``handler(session, args)`` is awaited on the event loop and returns the ``result`` data
-    (raise ``CommandError`` for bad arguments: the client gets ``bad_params``)."""
-
-    label: str
-    handler: Callable[["SimSession", dict[str, Any]], Awaitable[dict]]
-    help: str = ""
-    args: dict[str, Any] = field(default_factory=lambda: {"type": "object", "properties": {}})
-
-    def spec(self) -> dict:
-        return {"label": self.label, "help": self.help, "args": self.args,
-                "with_params": False, "returns_state": False, "server": True}
-
-
-class SimSession:
+class SimSession(SessionCommands):
     def __init__(self, ws: WebSocket, sim_cls: type[Sim], models_for: Callable[..., Awaitable[Any]],
                  on_run: Callable[[], Awaitable[None]] | None = None,
                  clock: Callable[[], float] = time.monotonic,
@@ -123,6 +101,8 @@ class SimSession:
         self._window_count = 0
         self._hooks: dict[str, tuple[int, list]] = {}   # hook → (len(observers), bound methods)
         self._steps = ThreadedSteps()                   # Sim.threaded_step only
+        self._pacer: Pacer | None = None                # the loop's, once running
+        self._next_at = 0.0                             # the next paced frame (loop time)
 
     # ---- the manifest and the observers ---------------------------------------------------
     def manifest(self) -> dict:
@@ -167,31 +147,39 @@ class SimSession:
     async def send_frame(self, state: dict, full: bool = False) -> None:
         """Send the episode's frame; on a ``delta`` socket only what changed since the last
         one, unless ``full`` (a new episode, or a command changed the state)."""
+        await self.send(self._frame_text(state, full))
+
+    def _frame_text(self, state: dict, full: bool = False) -> str:
+        """The frame of ``state`` as sent (observers told of it): the whole state, or on a
+        ``delta`` socket what changed since the frame before, unless ``full``."""
         assert self.sim is not None
         self.notify("on_frame", self.sim, self.step_no, state)
         if self.frames == "delta":
             delta = None if full else P.frame_delta(self._last_state, state)
             self._last_state = P.snapshot(state)
             if delta is not None:
-                return await self.send(P.frame_text(self.step_no, **delta))
-        await self.send(P.frame_text(self.step_no, state))
+                return P.frame_text(self.step_no, **delta)
+        return P.frame_text(self.step_no, state)
 
-    def _progress_sender(self, command: str) -> Callable[..., None]:
-        loop = asyncio.get_running_loop()
+    def _send_now(self, text: str) -> None:
+        """Send on this turn (the pacer's path); a send that has to wait finishes as a task
+        whose failure stops the run (``_sent``)."""
+        task = self.sender.send_nowait(text)
+        if task is not None:
+            task.add_done_callback(self._sent)
 
-        def progress(task: str, done: int, total: int, data: dict | None = None) -> None:
-            msg = P.Progress(task=task, done=int(done), total=int(total), data=data,
-                             kind="command", command=command)
-            if self._gone.is_set():
-                raise CommandCancelled(f"{command}: the session closed")
-            loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._send_quietly(msg)))
-        return progress
-
-    async def _send_quietly(self, msg: P._Msg) -> None:  # a closed socket is noticed elsewhere
-        try:
-            await self.send(msg)
-        except (SlowClient, WebSocketDisconnect, RuntimeError, OSError):
-            pass
+    def _sent(self, task: asyncio.Future) -> None:
+        if task.cancelled() or task.exception() is None:
+            return
+        e = task.exception()
+        if isinstance(e, SlowClient):
+            self._stop_running()
+            self._drop(e)
+        elif isinstance(e, (WebSocketDisconnect, RuntimeError, OSError)):
+            self._stop_running()
+        else:
+            log.error("sending a frame of %s failed", self.sim_cls.id, exc_info=e)
+            self._stop_running()
 
     # ---- lifecycle ------------------------------------------------------------------------
     def _drop(self, reason: BaseException) -> None:  # from a task: the client stopped reading
@@ -259,10 +247,10 @@ class SimSession:
 
     async def _cleanup(self) -> None:
         self._gone.set()
-        for task in (self.run_task, self.command_task):
-            if task is not None and not task.done():
-                task.cancel()
-        self.run_task = self.command_task = None
+        self._unpace()
+        if self.command_task is not None and not self.command_task.done():
+            self.command_task.cancel()
+        self.command_task = None
         if self._phase is Phase.RUNNING:
             self.phase = Phase.IDLE
 
@@ -349,15 +337,19 @@ class SimSession:
             if self.phase is Phase.DONE:
                 await self.error("episode_over", EPISODE_OVER)
                 return
+            paced = self._paced()
             self.fps = msg.fps
             if self.phase is not Phase.RUNNING:
                 self.phase = Phase.RUNNING
                 if self.on_run is not None:
                     asyncio.ensure_future(self.on_run())
-                # the first frame goes now, not at the run task's first turn
-                if self.sim_cls.threaded_step or await self._advance():
-                    self.run_task = asyncio.ensure_future(
-                        self._run(first=not self.sim_cls.threaded_step))
+                if self.sim_cls.threaded_step:
+                    self.run_task = asyncio.ensure_future(self._run())
+                elif self._step_now():     # the first frame goes now, from this handler
+                    self._pace(first=True)
+            elif paced != self._paced():   # a new rate that the other way runs (fps 0)
+                self._unpace()
+                self._pace(first=False)
         elif isinstance(msg, P.Step):
             if self.phase is Phase.DONE:
                 await self.error("episode_over", EPISODE_OVER)
@@ -380,10 +372,31 @@ class SimSession:
                 self._guarded(self._run_command(msg.name, msg.args)))
 
     # ---- running --------------------------------------------------------------------------
-    def _stop_running(self) -> None:
+    def _paced(self) -> bool:
+        """Stepped by the loop's pacer (else by a run task of its own: a threaded step, or as
+        fast as possible)."""
+        return self.fps > 0 and not self.sim_cls.threaded_step
+
+    def _pace(self, first: bool) -> None:
+        """Keep the running episode's frames coming; ``first``: one was just sent."""
+        if self._paced():
+            if self._pacer is None:
+                self._pacer = pacer()
+            now = self._pacer.loop.time()
+            self._next_at = now + 1.0 / self.fps
+            self._pacer.add(self, self._next_at)
+        else:
+            self.run_task = asyncio.ensure_future(self._run(first=first))
+
+    def _unpace(self) -> None:
         if self.run_task is not None and not self.run_task.done():
             self.run_task.cancel()
         self.run_task = None
+        if self._pacer is not None:
+            self._pacer.remove(self)
+
+    def _stop_running(self) -> None:
+        self._unpace()
         if self.phase is Phase.RUNNING:
             self.phase = Phase.IDLE
 
@@ -391,6 +404,40 @@ class SimSession:
         """Wait for a threaded step under way: nothing else touches the sim meanwhile (one
         whose run was paused still counts as a step)."""
         self.step_no += await self._steps.settle()
+
+    def _step_now(self) -> bool:
+        """One step and its frame (and ``done``), sent on this turn; False when the episode
+        is over or the socket has gone."""
+        sim = self.sim
+        assert sim is not None
+        try:
+            state = sim.step()
+            self.step_no += 1
+            self._send_now(self._frame_text(state))
+            if sim.done:
+                self.phase = Phase.DONE
+                self._send_now(P.dump(P.Done(summary=sim.summary())))
+                return False
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            self._stop_running()
+            return False
+        return True
+
+    def _tick(self, now: float) -> float | None:
+        """The pacer's call: the next frame if due; when the one after is due (loop time), or
+        None once the run has stopped."""
+        if self._phase is not Phase.RUNNING or not self._paced():
+            return None
+        interval = 1.0 / self.fps
+        if self.sender.busy:        # the last frame is still waiting for the client
+            return now + interval
+        if not self._step_now():
+            return None
+        # the rate is read each step, so a later `run` can change it live
+        self._next_at += interval
+        if self._next_at < now:     # fell behind: don't burst to catch up
+            self._next_at = now
+        return self._next_at
 
     async def _advance(self) -> bool:
         """One step and its frame (and ``done``); False when the episode is over."""
@@ -410,7 +457,8 @@ class SimSession:
         return True
 
     async def _run(self, first: bool = False) -> None:
-        """Frames at ``fps`` while running; ``first``: the first one was sent already."""
+        """Frames at ``fps`` while running, on a task of this session's own: a threaded
+        step, or ``fps`` 0 (as fast as possible); ``first``: the first one was sent already."""
         loop = asyncio.get_running_loop()
         next_at = loop.time()
         try:
@@ -436,60 +484,9 @@ class SimSession:
             self.phase = Phase.IDLE
             self._drop(e)
 
-    async def _guarded(self, work: Awaitable[None]) -> None:
-        """A command's coroutine: a client that stopped reading drops the session."""
-        try:
-            await work
-        except SlowClient as e:
-            self._drop(e)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
-
-    async def _run_command(self, name: str, args: dict) -> None:
-        sim = self.sim
-        assert sim is not None
-        progress = self._progress_sender(name)
-        spec = self.sim_cls.commands.get(name)
-        live = spec is not None and spec.returns_state
-        if live:
-            await self._settle()
-        # evaluate works on a private instance so the live episode is untouched
-        target = sim if live else self.sim_cls(self.models)
-        if not live:
-            target.p = dict(sim.p)
-
-        def work() -> dict:
-            if self._gone.is_set():   # queued behind other sessions' work, and now unwanted
-                raise CommandCancelled(f"{name}: the session closed")
-            return target.command(name, args, progress)
-
-        loop = asyncio.get_running_loop()
-        try:
-            data = await loop.run_in_executor(_command_pool, work)
-        except CommandCancelled:
-            return
-        except (CommandError, ParamError) as e:
-            await self.error("bad_params", str(e))
-            return
-        except Exception:
-            log.exception("command %s on %s failed", name, self.sim_cls.id)
-            await self.error("bad_params", f"the command {name!r} failed on the server")
-            return
-        await self.send(P.Result(name=name, data=data))
-        if live:
-            # a state command may start a new episode (e.g. a fresh batch of samples)
-            self.phase = Phase.DONE if sim.done else (
-                Phase.IDLE if self.phase is Phase.DONE else self.phase)
-            await self.send_frame(sim.state(), full=True)
-
-    async def _run_server_command(self, name: str, args: dict) -> None:
-        try:
-            data = await self.server_commands[name].handler(self, args)
-        except (CommandError, ParamError) as e:
-            await self.error("bad_params", str(e))
-            return
-        except Exception:
-            log.exception("server command %s on %s failed", name, self.sim_cls.id)
-            await self.error("bad_params", f"the command {name!r} failed on the server")
-            return
-        await self.send(P.Result(name=name, data=data))
+    def _state_changed(self) -> None:
+        """After a state command: it may have started a new episode (e.g. a fresh batch of
+        samples) or ended one."""
+        assert self.sim is not None
+        self.phase = Phase.DONE if self.sim.done else (
+            Phase.IDLE if self.phase is Phase.DONE else self.phase)

@@ -291,6 +291,20 @@ def load_policies(models: dict) -> dict[str, NetPolicy]:
     return dict(policies)
 
 
+_geometry: dict[int, tuple[list, list, list]] = {}
+
+
+def _live_geometry(n: int) -> tuple[list, list, list]:
+    """The live car's road as Python floats — points, headings, normals of the first n
+    steps — built once (read-only; a class opens 200 sockets at once)."""
+    held = _geometry.get(n)
+    if held is None:
+        points, theta = centre_line(n)
+        normals = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+        held = _geometry[n] = (points.tolist(), theta.tolist(), normals.tolist())
+    return held
+
+
 def expert_state_error(policy, cfg: RoadConfig = CFG) -> float:
     """Share of the states on the expert's own clean drive where the policy's action is off
     the expert's (the error BC minimises, measured where BC was trained)."""
@@ -367,9 +381,7 @@ class RoadSim(Sim):
         super().__init__(models)
         self.policies = load_policies(models)
         self.cfg = CFG
-        points, theta = centre_line(CFG.horizon + 2)
-        self.points, self.theta = points.tolist(), theta.tolist()
-        self.normals = np.stack([-np.sin(theta), np.cos(theta)], axis=1).tolist()
+        self.points, self.theta, self.normals = _live_geometry(CFG.horizon + 2)
 
     def scene(self) -> dict:
         c = self.cfg
@@ -384,8 +396,9 @@ class RoadSim(Sim):
         }
 
     def start(self, seed: int) -> None:
-        # all of the episode's randomness up front: (slip draw u, which other bin) per step
-        self.noise = np.random.default_rng(seed).random((self.cfg.horizon, 2)).tolist()
+        # all of the episode's randomness up front: (slip draw u, which other bin) per step,
+        # flat (u₀, pick₀, u₁, …): a list of pairs costs twice as much to build
+        self._draws = np.random.default_rng(seed).random((self.cfg.horizon, 2)).ravel().tolist()
         self.E = self.Psi = self.s = 0
         self.t = self.slips = self.off_road = self.mistakes = 0
         self.crashed = self.slipped = False
@@ -395,7 +408,7 @@ class RoadSim(Sim):
         """One step of ``rollout`` for a single car, in plain Python (≈ 10 µs)."""
         if self.done:
             return self.state()
-        u, pick = self.noise[self.t]
+        u, pick = self._draws[2 * self.t], self._draws[2 * self.t + 1]
         obs = observation_index1(self.E, self.Psi, self.s)
         chosen = self.policies[self.p["method"]].table_list[obs]
         self.slipped = u < self.p["epsilon"]
@@ -411,6 +424,11 @@ class RoadSim(Sim):
         self.off_road += abs(self.E) > self.cfg.half_width
         self.crashed = abs(self.E) > self.cfg.crash_width
         return self.state()
+
+    @property
+    def noise(self) -> list[tuple[float, float]]:
+        """The episode's draws: (slip draw u, which other bin) per step."""
+        return list(zip(self._draws[::2], self._draws[1::2]))
 
     def state(self) -> dict:
         c = self.cfg

@@ -103,13 +103,15 @@ def _recv_text(s: socket.socket) -> str:
     return exactly(n).decode()
 
 
-def test_a_client_that_stops_reading_is_dropped_after_a_bound(server):
+@pytest.mark.parametrize("fps", [0, 240], ids=["as-fast-as-possible", "paced"])
+def test_a_client_that_stops_reading_is_dropped_after_a_bound(server, fps):
     app, host, errors = server
     s = _raw_websocket(host, "/ws/sims/chatty")
     try:
         s.settimeout(60)
         assert json.loads(_recv_text(s))["type"] == "ready"
-        _send_text(s, json.dumps({"type": "run", "fps": 0}))   # frames as fast as possible
+        # fps 0: frames as fast as possible from a run task; 240: from the loop's pacer
+        _send_text(s, json.dumps({"type": "run", "fps": fps}))
         deadline = time.monotonic() + 30
         seen_running = False
         while time.monotonic() < deadline:

@@ -1,0 +1,115 @@
+"""One tick task per event loop that steps every running session due at that tick.
+
+A class is 200 sessions at 30 fps: with a task and a sleep per session that is 6000 timer
+entries, task wake-ups and context switches a second, each costing about as much as the
+frame it paces. Here each running session is an entry in one heap, due at its next frame;
+the tick task sleeps until the earliest, then steps every session due by then (and within
+``BATCH_S`` of it, so sessions started together share their wake-ups) on its own turn.
+A session's ``_tick()`` steps the sim and sends the frame without waiting
+(``Sender.send_nowait``) and returns when it is next due, or None when it stopped.
+"""
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import logging
+from typing import Any, Protocol
+
+log = logging.getLogger("lecture.pacer")
+
+#: sessions due within this many seconds of the earliest are stepped in the same turn
+BATCH_S = 0.002
+#: at most this many sessions stepped in one turn before the loop gets its own turn back
+#: (other sockets' messages wait no longer than that batch behind a tick)
+TURN = 64
+
+
+class Paced(Protocol):
+    def _tick(self, now: float) -> float | None: ...
+
+
+class Pacer:
+    """The tick task of one event loop (``pacer()`` gives the running loop's)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop):
+        self.loop = loop
+        self._heap: list[tuple[float, int, int, Any]] = []   # (due, order, ticket, session)
+        self._tickets: dict[int, int] = {}   # id(session) → its live ticket
+        self._order = itertools.count()
+        self._task: asyncio.Task | None = None
+        self._wake: asyncio.Future | None = None   # set to wake the task before its time
+        self._until = float("inf")                 # when the sleeping task wakes by itself
+
+    def add(self, session: Paced, due: float) -> None:
+        """Step ``session`` at ``due`` (loop time) and as long as its ``_tick`` asks."""
+        ticket = next(self._order)
+        self._tickets[id(session)] = ticket
+        heapq.heappush(self._heap, (due, ticket, ticket, session))
+        if self._task is None or self._task.done():
+            self._task = self.loop.create_task(self._run())
+        elif due < self._until and self._wake is not None and not self._wake.done():
+            self._wake.set_result(None)
+
+    def remove(self, session: Paced) -> None:
+        """Stop stepping ``session`` (its heap entry is skipped when it comes up)."""
+        self._tickets.pop(id(session), None)
+
+    def __contains__(self, session: Paced) -> bool:
+        return id(session) in self._tickets
+
+    async def _run(self) -> None:
+        heap, loop = self._heap, self.loop
+        while heap:
+            due = heap[0][0]
+            if due > loop.time():
+                await self._sleep(due)
+                continue
+            now = loop.time()
+            horizon = now + BATCH_S
+            for _ in range(TURN):
+                if not heap or heap[0][0] > horizon:
+                    break
+                _, _, ticket, session = heapq.heappop(heap)
+                if self._tickets.get(id(session)) != ticket:
+                    continue                      # removed, or added again since
+                try:
+                    nxt = session._tick(now)
+                except Exception:
+                    log.exception("a paced session failed in its step; it stops")
+                    nxt = None
+                if nxt is None:
+                    if self._tickets.get(id(session)) == ticket:
+                        del self._tickets[id(session)]
+                elif self._tickets.get(id(session)) == ticket:
+                    heapq.heappush(heap, (nxt, next(self._order), ticket, session))
+            await asyncio.sleep(0)               # the loop's turn: sockets, other tasks
+
+    async def _sleep(self, until: float) -> None:
+        wake = self._wake = self.loop.create_future()
+        self._until = until
+        timer = self.loop.call_at(until, _resolve, wake)
+        try:
+            await wake
+        finally:
+            timer.cancel()
+            self._wake, self._until = None, float("inf")
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+_pacers: dict[asyncio.AbstractEventLoop, Pacer] = {}
+
+
+def pacer() -> Pacer:
+    """The running loop's pacer (one per loop: tests run several loops in one process)."""
+    loop = asyncio.get_running_loop()
+    held = _pacers.get(loop)
+    if held is None:
+        for old in [lp for lp in _pacers if lp.is_closed()]:
+            del _pacers[old]
+        held = _pacers[loop] = Pacer(loop)
+    return held
