@@ -18,7 +18,7 @@ from pathlib import Path
 from .link import pack, read_messages
 
 #: how much lower the scene process runs than the app: the 2-D streams come first
-NICE = 5
+NICE = 10
 #: seconds the scene process has to import Viser and report its port
 START_TIMEOUT = 60.0
 #: seconds a write to a scene process that reads nothing may block before it is stopped
