@@ -329,3 +329,37 @@ def test_in_class_mode_view3d_waits_to_learn_whose_socket_it_is(tmp_path):
         run(scenario())
     finally:
         stop()
+
+
+def test_the_bench_scene_shows_a_chunk_methods_plan_and_marks_where_the_car_failed(live):
+    """The planned chunk is drawn while a chunk method drives and hidden for a steering one;
+    the red cross appears where the car failed, and goes with the next episode."""
+    async def scenario():
+        a = await SimClient.open(live, "bench", live.student("Ada"))
+        # this seed leaves the lane at step 42 (checked below, so a changed sim fails here)
+        await a.send(type="reset", params={"method": "bc_chunks", "noise": 0.15}, seed=6)
+        await a.expect("frame")
+        ws, log = await viewer_log(live, (await a.view3d())["data"]["url"])
+        state = (await a.steps(10))["state"]
+        assert state["plan"] and not state["failure"]
+        assert await read_until(ws, log, lambda l: l.shown("/plan/points") and l.shown("/plan/line"))
+        assert not log.shown("/failure")
+        for _ in range(100):
+            state = (await a.steps(1))["state"]
+            if state["failure"]:
+                break
+        assert state["failure"] == "lane_departure", state
+        car = state["car"]
+        assert await read_until(ws, log, lambda l: l.shown("/failure"))
+        x, y, _ = log.position("/failure")
+        assert math.isclose(x, car["x"], abs_tol=1e-3) and math.isclose(y, car["y"], abs_tol=1e-3)
+
+        await a.send(type="reset", params={"method": "bc", "noise": 0.0}, seed=1)
+        await a.expect("frame")
+        state = (await a.steps(5))["state"]
+        assert not state["plan"] and not state["failure"]
+        assert await read_until(ws, log, lambda l: not l.shown("/failure")
+                                and not l.shown("/plan/points") and not l.shown("/plan/line"))
+        await ws.close()
+        await a.close()
+    run(scenario())

@@ -56,6 +56,8 @@ class SceneLog:
     """Every scene node a client was told about, with its latest position and props."""
     nodes: dict[str, dict] = field(default_factory=dict)
     positions: dict[str, list] = field(default_factory=dict)
+    #: each node's visibility, as last set (a node never set is shown)
+    visible: dict[str, bool] = field(default_factory=dict)
     messages: list[dict] = field(default_factory=list)
 
     def feed(self, messages: list[dict]) -> None:
@@ -64,6 +66,8 @@ class SceneLog:
             name, kind = m.get("name"), m.get("type", "")
             if kind == "SetPositionMessage":
                 self.positions.setdefault(name, []).append(tuple(m["position"]))
+            elif kind == "SetSceneNodeVisibilityMessage":
+                self.visible[name] = bool(m["visible"])
             elif kind == "RemoveSceneNodeMessage":
                 self.nodes.pop(name, None)
             elif kind == "SceneNodeUpdateMessage" and name in self.nodes:
@@ -73,6 +77,9 @@ class SceneLog:
 
     def position(self, name: str):
         return self.positions.get(name, [None])[-1]
+
+    def shown(self, name: str) -> bool:
+        return name in self.nodes and self.visible.get(name, True)
 
     def types(self) -> set[str]:
         return {m.get("type") for m in self.messages}
