@@ -28,9 +28,12 @@ Choices worth knowing:
 * ``Grader(warm_children=2)`` keeps two pristine, already confined children waiting for code,
   so fork + confinement (~5 ms) leave the critical path when the machine has slack. A child
   serves exactly one submission and is then killed; none is reused.
-* As root, the zygote enters one empty net + ipc namespace that all children share (a network
-  namespace per child costs ~2 ms of kernel CPU); seccomp leaves children no way to use a
-  shared namespace to meet. Mount and user namespaces are per child.
+* As root, the zygote enters one empty net, ipc and UTS namespace and one mount namespace
+  whose root is an empty read-only tmpfs, and all children share them (per child they cost
+  ~2.5 ms of kernel CPU); seccomp and the children's lack of any capability there leave them
+  no way to use a shared namespace to meet. The user namespace is per child.
+* seccomp is laid out as a binary search over the call number: the kernel walks a filter for
+  every call number when it installs it, a third of a millisecond per child for a list.
 * The parent's own work is bounded too: a call's reply may be about as large as its request
   (``Limits.reply_bytes``), decoding counts values and containers as it goes and stops past
   ``reply_values`` / ``reply_containers``, the parent CPU spent decoding is charged to the

@@ -64,6 +64,13 @@ class _OnlyPreloaded:
         raise ModuleNotFoundError(f"module {name!r} is not available in the grader", name=name)
 
 
+def _cpu() -> float:
+    """This process's CPU time so far, to the microsecond. Not ``process_time``: once RLIMIT_CPU
+    is set the kernel accounts the process clock in scheduler ticks (4 ms steps here); the
+    thread clock stays exact, and the child has one thread (it can start no other)."""
+    return time.thread_time()
+
+
 def _student_traceback(exc: BaseException, limit_chars: int) -> str:
     frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == FILENAME][-5:]
     lines = []
@@ -119,14 +126,14 @@ def rehearse() -> None:
                                                  "kwargs": {}, "reply_bytes": 1 << 14}))
         value = namespace["f"](*protocol.from_tree(request["args"]), **protocol.from_tree(request["kwargs"]))
         reply = protocol.dumps({"ok": True, "value": protocol.to_tree(value, max_items=1 << 13),
-                                "stdout": _CappedStdout(1 << 10).take(10), "cpu": time.process_time()})
+                                "stdout": _CappedStdout(1 << 10).take(10), "cpu": _cpu()})
         protocol.from_tree(protocol.loads(reply).get("value"), 1 << 16, 1 << 10)
 
 
-def run(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> None:
-    """Entry point in the freshly forked child. Never returns."""
+def run(req_fd: int, resp_fd: int, limits: dict, empty_root: str, vm_size: int) -> None:
+    """Entry point in the freshly forked child (``vm_size``: its address space). Never returns."""
     try:
-        applied, errors = layers.apply(req_fd, resp_fd, limits, empty_root)
+        applied, errors = layers.apply(req_fd, resp_fd, limits, empty_root, vm_size)
         _serve(applied, errors, limits)
     except BaseException:
         pass
@@ -149,7 +156,7 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
     out_cap = limits.output_bytes
     reply_stdout = limits.stdout_reply_bytes
     msg_chars = limits.message_chars
-    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid(), "cpu": time.process_time()})
+    _send({"op": "hello", "layers": applied, "errors": errors, "pid": os.getpid(), "cpu": _cpu()})
 
     stdout = _CappedStdout(out_cap)
     sys.stdout = sys.stderr = stdout
@@ -165,7 +172,7 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
         else:
             text = message
         return {"ok": False, "kind": kind, "message": text[:msg_chars], "stdout": stdout.take(reply_stdout),
-                "cpu": time.process_time()}
+                "cpu": _cpu()}
 
     def guarded(fn):
         try:
@@ -196,7 +203,7 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
         exec(compiled, namespace)
         functions.extend(k for k, v in namespace.items() if callable(v) and isinstance(k, str))
         return {"ok": True, "functions": functions[:1000], "stdout": stdout.take(reply_stdout),
-                "cpu": time.process_time()}
+                "cpu": _cpu()}
 
     _send(guarded(load), None)
 
@@ -221,7 +228,7 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
                                                         f"{value_cap} bytes.")
             except (protocol.ProtocolError, RecursionError) as e:
                 return fail("bad_output", message=f"The value returned by {name}() cannot be graded: {e}")
-            return {"ok": True, "value": tree, "stdout": stdout.take(reply_stdout), "cpu": time.process_time()}
+            return {"ok": True, "value": tree, "stdout": stdout.take(reply_stdout), "cpu": _cpu()}
 
         reply = guarded(call)
         try:

@@ -7,10 +7,11 @@ checks the important ones again from outside, through /proc). Order matters:
 2. ``setsid`` (no controlling terminal: TIOCSTI needs one).
 3. new net/mount/ipc/UTS namespaces (as root directly; when not root, inside a new user
    namespace). The UTS namespace gets the host name "sandbox", so the host's stays unseen.
-   As root the zygote enters one empty net + ipc namespace at start-up that all children
-   share (see enter_shared_namespaces); the mount namespace is always per child.
+   As root the zygote enters them once at start-up, and all children share them (see
+   enter_shared_namespaces); otherwise each child unshares its own.
 4. an empty root: a read-only, empty tmpfs becomes ``/`` through ``pivot_root`` in the new mount
-   namespace (falling back to ``chroot`` into an empty root-owned directory). Every module the
+   namespace (falling back to ``chroot`` into an empty root-owned directory). As root the
+   zygote pivots once into its own such root, which its children inherit. Every module the
    child may use was imported by the zygote before the fork, so the child needs no file at
    all -- which also side-steps the Python under /root/.pyenv that nobody cannot read.
 5. as root: drop to the sandbox uid/gid (capabilities go with uid 0; a child that stays uid 0
@@ -130,14 +131,19 @@ def _seccomp_template() -> bytes:
     return _TEMPLATE[0]
 
 
-def enter_shared_namespaces(skip=()) -> list[str]:
-    """In the zygote, as root: one empty network and IPC namespace for all children.
+def enter_shared_namespaces(empty_root: str, skip=()) -> list[str]:
+    """In the zygote, as root: one empty network, IPC and UTS namespace and one mount namespace
+    whose root is an empty read-only tmpfs, for all children.
 
-    Creating and tearing down a network namespace per child costs ~2 ms of kernel CPU.
-    Sharing one is as safe here: it holds no interface but a downed loopback, and a child can
+    Creating and tearing down a network namespace per child costs ~2 ms of kernel CPU; a UTS
+    namespace, a tmpfs and a mount namespace per child ~0.5 ms more. Sharing them is as safe
+    here: the network namespace holds no interface but a downed loopback, and a child can
     create neither sockets nor SysV/POSIX IPC objects (seccomp), nor reach another domain's
-    abstract sockets (Landlock), so the children cannot use it to meet; the host's network
-    and IPC stay out of reach. When this fails (not root), each child unshares its own.
+    abstract sockets (Landlock), so the children cannot use them to meet; the host's network,
+    IPC, host name and files stay out of reach. The namespaces belong to the initial user
+    namespace, where a child (another uid, in a user namespace of its own) holds no
+    capability: it can neither rename the host nor mount, and seccomp forbids both calls
+    anyway. When this fails (not root), each child unshares its own.
     """
     if os.geteuid() != 0:
         return []
@@ -145,7 +151,33 @@ def enter_shared_namespaces(skip=()) -> list[str]:
     for name, flag in (("netns", CLONE_NEWNET), ("ipcns", CLONE_NEWIPC)):
         if name not in skip and _libc.unshare(flag) == 0:
             done.append(name)
+    if "utsns" not in skip and _libc.unshare(CLONE_NEWUTS) == 0 and _libc.sethostname(b"sandbox", 7) == 0:
+        done.append("utsns")
+    if "mntns" not in skip and "fsroot" not in skip:
+        try:  # from here on the zygote itself sees no file (see open_host_files)
+            _check(_libc.unshare(CLONE_NEWNS), "unshare(CLONE_NEWNS)")
+            _pivot_to_empty_root(empty_root)
+            done.append("mntns")
+        except OSError:
+            pass  # each child makes its own (in the private copy of the mounts, if any)
     return done
+
+
+#: what the zygote keeps open for its children, from before its own root became empty:
+#: /dev/null (their stdin, stdout and stderr) and its statm (their address-space budget)
+HOST: dict = {}
+
+
+def open_host_files() -> None:
+    """In the zygote, before enter_shared_namespaces."""
+    HOST["null_fd"] = os.open("/dev/null", os.O_RDONLY | os.O_CLOEXEC)
+    HOST["statm_fd"] = os.open("/proc/self/statm", os.O_RDONLY | os.O_CLOEXEC)
+
+
+def zygote_vm_size() -> int:
+    """The zygote's VmSize, which is also its child's right after the fork (one address space
+    copied): read by the zygote just before each fork, from its statm opened at start-up."""
+    return int(os.pread(HOST["statm_fd"], 128, 0).split()[0]) * _PAGE_SIZE
 
 
 def prepare() -> None:
@@ -161,28 +193,23 @@ def prepare() -> None:
         pass  # the child reports the layer missing
 
 
-def _vm_size() -> int:
-    fd = os.open("/proc/self/statm", os.O_RDONLY)  # not open(): fewer objects, fewer pages
-    try:
-        return int(os.read(fd, 128).split()[0]) * _PAGE_SIZE
-    finally:
-        os.close(fd)
-
-
 _PAGE_SIZE = os.sysconf("SC_PAGE_SIZE")
 
 
 def _setup_fds(req_fd: int, resp_fd: int) -> None:
-    r = fcntl.fcntl(req_fd, fcntl.F_DUPFD_CLOEXEC, 5)  # above 0-4 so renumbering cannot collide
+    # above 0-4 so that renumbering cannot collide
+    r = fcntl.fcntl(req_fd, fcntl.F_DUPFD_CLOEXEC, 5)
     w = fcntl.fcntl(resp_fd, fcntl.F_DUPFD_CLOEXEC, 5)
-    lo, hi = min(r, w), max(r, w)
-    os.closerange(0, lo)
-    os.closerange(lo + 1, hi)
-    os.closerange(hi + 1, 1 << 20)
-    null = os.open("/dev/null", os.O_RDONLY)  # lowest free: 0
+    null_fd = HOST.get("null_fd")
+    null = (fcntl.fcntl(null_fd, fcntl.F_DUPFD_CLOEXEC, 5) if null_fd is not None
+            else os.open("/dev/null", os.O_RDONLY | os.O_CLOEXEC))
+    start = 0
+    for keep in sorted((r, w, null)):  # close every other inherited descriptor
+        os.closerange(start, keep)
+        start = keep + 1
+    os.closerange(start, 1 << 20)
     for fd in (0, 1, 2):
-        if fd != null:
-            os.dup2(null, fd, inheritable=False)
+        os.dup2(null, fd, inheritable=False)
     os.dup2(r, REQ_FD, inheritable=False)
     os.dup2(w, RESP_FD, inheritable=False)
     os.closerange(RESP_FD + 1, 1 << 20)
@@ -208,8 +235,9 @@ def _chroot_to_empty(empty_root: str) -> None:
     os.chdir("/")
 
 
-def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dict, dict]:
-    """Confine the calling (freshly forked, single-threaded) process. Returns (layers, errors)."""
+def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str, vm_size: int) -> tuple[dict, dict]:
+    """Confine the calling (freshly forked, single-threaded) process, whose address space is
+    ``vm_size`` bytes. Returns (layers, errors)."""
     layers: dict[str, bool] = {}
     errors: dict[str, str] = {}
     skip = set(limits.get("skip_layers") or ())  # tests only: simulate a host without a layer
@@ -238,7 +266,6 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
 
     step("fds", lambda: _setup_fds(req_fd, resp_fd))
     step("setsid", os.setsid)
-    vm_size = _vm_size()
     root = os.geteuid() == 0
 
     ns_flags = {"netns": CLONE_NEWNET, "mntns": CLONE_NEWNS, "ipcns": CLONE_NEWIPC,
@@ -253,11 +280,13 @@ def apply(req_fd: int, resp_fd: int, limits: dict, empty_root: str) -> tuple[dic
             step(name, lambda flag=flag: _check(_libc.unshare(flag), "unshare"))
         else:
             layers[name] = False
-    if layers.get("utsns"):
+    if layers.get("utsns") and "utsns" not in shared:
         step("utsns", lambda: _check(_libc.sethostname(b"sandbox", 7), "sethostname"))
     # An empty root: pivot_root in the new mount namespace (which still allows a user
     # namespace afterwards), else a plain chroot (which forbids one).
-    if layers["mntns"]:
+    if "mntns" in shared:
+        layers["fsroot"] = True  # the zygote's own root, pivoted once (checked by the self-test)
+    elif layers["mntns"]:
         step("fsroot", lambda: _pivot_to_empty_root(empty_root))
     if not layers.get("fsroot"):
         if "fsroot" in errors:

@@ -151,6 +151,10 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
     made of a million tiny containers costs the parent a bounded amount of work. Array
     elements count as values (they are converted by numpy, not by this loop).
     """
+    if max_values is None and max_containers is None:
+        flat = _flat_from_tree(tree)
+        if flat is not _NOT_FLAT:
+            return flat
     values, containers = 1, 1 if isinstance(tree, (list, dict)) else 0
 
     def count(children) -> None:
@@ -218,6 +222,37 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
     return _freeze_tuples(out[0])
 
 
+_NOT_FLAT = object()
+_PLAIN = (float, bool, type(None))
+
+
+def _flat_from_tree(tree: Any) -> Any:
+    """What :func:`from_tree` makes of the common shapes -- a plain value, ``{}``, an array, or
+    a list of those (a call's arguments) -- without its general walk; ``_NOT_FLAT`` for any
+    other tree, which then takes the general path (and its errors)."""
+    kind = type(tree)
+    if kind in _PLAIN or (kind is str and tree.isascii()):
+        return tree
+    if kind is int:
+        return tree if -MAX_INT <= tree <= MAX_INT else _NOT_FLAT
+    if kind is dict:
+        if not tree:
+            return {}
+        return _array_from_tree(tree) if "__ndarray__" in tree else _NOT_FLAT
+    if kind is not list:
+        return _NOT_FLAT
+    out = []
+    for item in tree:
+        kind = type(item)
+        if kind in _PLAIN or (kind is str and item.isascii()) or (kind is int and -MAX_INT <= item <= MAX_INT):
+            out.append(item)
+        elif kind is dict and "__ndarray__" in item:
+            out.append(_array_from_tree(item))
+        else:
+            return _NOT_FLAT
+    return out
+
+
 class _TupleBuilder:
     """A tuple under construction (tuples are immutable, so children fill a list first)."""
 
@@ -277,10 +312,13 @@ def _array_from_tree(tree: dict) -> np.ndarray:
         raise ProtocolError(f"bad array data: {e}") from None
 
 
+_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False)
+
+
 def dumps(tree: Any, cap: int | None = None) -> bytes:
     """JSON-encode an already converted tree; NaN and infinities are kept (JSON extension)."""
     try:
-        data = json.dumps(tree, separators=(",", ":"), ensure_ascii=False).encode("utf-8", "surrogatepass")
+        data = _ENCODER.encode(tree).encode("utf-8", "surrogatepass")
     except (ValueError, TypeError, RecursionError) as e:
         raise ProtocolError(f"cannot encode: {e}") from None
     if cap is not None and len(data) > cap:

@@ -95,7 +95,8 @@ class Session:
     def close(self) -> None:
         self._release_slot()
         if self._forked is not None:
-            self._cpu = max(self._cpu, self._read_cpu())
+            # no /proc read here: the zygote's exit notice brings the exact CPU time (elapsed)
+            self._exit = self._forked.exit
             kill_and_close(self._forked)
             self._wall_end = time.monotonic()
             self._forked = None
@@ -109,13 +110,13 @@ class Session:
     @property
     def elapsed(self) -> Elapsed:
         end = getattr(self, "_wall_end", None) or time.monotonic()
-        if self._forked is not None:
-            self._cpu = max(self._cpu, self._read_cpu())
+        self._cpu = max(self._cpu, self._read_cpu())
         return Elapsed(round(self._cpu, 4), round(end - getattr(self, "_start", end), 4))
 
     def _read_cpu(self) -> float:
-        if self._forked is None:
-            return self._cpu
+        if self._forked is None:  # closed: what the zygote's exit notice said, once it came
+            slot = getattr(self, "_exit", None)
+            return self._cpu if slot is None or slot.cpu is None else slot.cpu
         cpu = cpu_seconds(self._forked.pid)
         return self._cpu if cpu is None else cpu
 

@@ -26,6 +26,7 @@ LD_W_ABS = 0x20
 JEQ_K = 0x15
 JGE_K = 0x35
 JSET_K = 0x45
+JA_K = 0x05
 RET_K = 0x06
 
 OFF_NR, OFF_ARCH = 0, 4
@@ -178,12 +179,41 @@ def build_filter(result_fd: int, self_pid: int) -> list:
         _ins(JGE_K, X32_SYSCALL_BIT, 0, 1),
         _ret(RET_KILL_PROCESS),
     ]
-    for nr, body in rules:
+    rules.sort(key=lambda rule: rule[0])
+    assert len({nr for nr, _ in rules}) == len(rules), "a system call listed twice"
+    return prog + _search_tree(rules)
+
+
+#: rules per leaf of the search tree (compared one after another)
+LEAF_RULES = 8
+
+
+def _search_tree(rules: list[tuple[int, list]]) -> list:
+    """The rules (sorted by number, each body ending in a return) as a binary search over the
+    system call number, then a short list of compares: any call is judged after about a dozen
+    instructions. A straight list of compares judges as well but makes the kernel walk all of
+    it for every call number when it installs the filter (its cache of always-allowed calls),
+    a third of a millisecond per child here."""
+    if len(rules) > LEAF_RULES:
+        mid = len(rules) // 2
+        low, high = _search_tree(rules[:mid]), _search_tree(rules[mid:])
+        # nr >= the middle rule's number: over the jump into the low half, to the high half
+        return [_ins(JGE_K, rules[mid][0], 0, 1), _ins(JA_K, len(low))] + low + high
+    # plain allows first, all jumping to one shared ALLOW at the end of the leaf
+    plain = [nr for nr, body in rules if body == [_ret(RET_ALLOW)]]
+    checked = [(nr, body) for nr, body in rules if body != [_ret(RET_ALLOW)]]
+    tail: list = []
+    for nr, body in checked:
         assert len(body) < 256
-        prog.append(_ins(JEQ_K, nr, 0, len(body)))
-        prog += body
-    prog.append(_eperm())
-    return prog
+        tail.append(_ins(JEQ_K, nr, 0, len(body)))
+        tail += body
+    tail += [_eperm(), _ret(RET_ALLOW)]
+    out = []
+    for i, nr in enumerate(plain):
+        to_allow = len(plain) - i - 1 + len(tail) - 1
+        assert to_allow < 256
+        out.append(_ins(JEQ_K, nr, to_allow, 0))
+    return out + tail
 
 
 class _SockFprog(ctypes.Structure):

@@ -85,11 +85,6 @@ def _send(sock: socket.socket, msg: dict, fds: list[int] | None = None) -> None:
         sock.send(data)
 
 
-def _vm_size() -> int:
-    with open("/proc/self/statm", "rb") as f:
-        return int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-
-
 def main(ctrl_fd: int, limits_json: str) -> None:
     os.chdir("/")
     limits = json.loads(limits_json)
@@ -113,7 +108,9 @@ def main(ctrl_fd: int, limits_json: str) -> None:
         os.setresgid(test_uid, test_uid, test_uid)
         os.setresuid(test_uid, test_uid, test_uid)
     limits["zygote_pid"] = os.getpid()
-    limits["shared_ns"] = layers.enter_shared_namespaces(skip=limits.get("skip_layers") or ())
+    threads = len(os.listdir("/proc/self/task"))  # (no file is visible once the root is empty)
+    layers.open_host_files()
+    limits["shared_ns"] = layers.enter_shared_namespaces(empty_root, skip=limits.get("skip_layers") or ())
     ctrl = socket.socket(fileno=ctrl_fd)
 
     wake_r, wake_w = os.pipe()
@@ -126,8 +123,8 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
-    _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": _vm_size(),
-                 "threads": len(os.listdir("/proc/self/task")), "landlock_abi": layers.landlock_abi(),
+    _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": layers.zygote_vm_size(),
+                 "threads": threads, "landlock_abi": layers.landlock_abi(),
                  "uid": os.geteuid(), "shared_ns": limits["shared_ns"], "empty_root": empty_root})
     try:
         while True:
@@ -149,7 +146,7 @@ def main(ctrl_fd: int, limits_json: str) -> None:
                     return  # the server went away
                 msg = json.loads(data)
                 if msg.get("op") == "fork":
-                    _fork(ctrl, msg["id"], limits, empty_root, (wake_r, wake_w), child)
+                    _fork(ctrl, msg["id"], limits, empty_root, (wake_r, wake_w), child, layers)
     finally:
         try:
             os.rmdir(empty_root)
@@ -185,7 +182,7 @@ def _fork_process() -> int:
     return pid
 
 
-def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
+def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module, layers_module) -> None:
     try:
         req_r, req_w = os.pipe()
         resp_r, resp_w = os.pipe()
@@ -193,6 +190,7 @@ def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
         _send(ctrl, {"op": "fork_failed", "id": req_id, "error": str(e)})
         return
     try:
+        vm_size = layers_module.zygote_vm_size()
         pid = _fork_process()
     except OSError as e:
         for fd in (req_r, req_w, resp_r, resp_w):
@@ -203,7 +201,7 @@ def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module) -> None:
         try:
             random.seed()  # what os.fork's hook would have done (see _fork_process)
             ctrl.detach()  # the fd is closed by layers; the object must not close a reused number
-            child_module.run(req_r, resp_w, limits, empty_root)
+            child_module.run(req_r, resp_w, limits, empty_root, vm_size)
         finally:
             os._exit(70)
     os.close(req_r)
