@@ -64,12 +64,13 @@ class GailConfig:
 def rollout(act, n: int, rng: np.random.Generator, cfg: GailConfig) -> tuple[np.ndarray, np.ndarray]:
     """n fixed-length episodes of ``act(s (n,), rng) → a (n,)`` → states, actions (n, horizon)."""
     s = cfg.start[0] + cfg.start[1] * rng.standard_normal(n)
-    S, A = np.zeros((n, cfg.horizon)), np.zeros((n, cfg.horizon))
-    for t in range(cfg.horizon):
+    states, actions = [], []
+    for _ in range(cfg.horizon):
         a = act(s, rng)
-        S[:, t], A[:, t] = s, a
+        states.append(s)
+        actions.append(a)
         s = s + cfg.dt * a
-    return S, A
+    return np.column_stack(states), np.column_stack(actions)
 
 
 def expert(cfg: GailConfig):

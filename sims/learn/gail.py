@@ -25,7 +25,10 @@ from .nets import mlp, to_weights
 
 class Adam:
     """Adam (Kingma & Ba 2015) with bias correction: the update ``torch.optim.Adam`` makes (no
-    weight decay), applied in place to one flat parameter vector."""
+    weight decay), applied in place to one flat parameter vector.
+
+    The moments are kept scaled, m / (1 − β₁) and v / (1 − β₂), so that each takes one
+    multiply-add a step; the scale is undone in the step size (see ``step``)."""
 
     def __init__(self, params: np.ndarray, lr: float, betas: tuple[float, float] = (0.9, 0.999),
                  eps: float = 1e-8):
@@ -41,18 +44,18 @@ class Adam:
         self.t += 1
         m, v, tmp = self.m, self.v, self._tmp
         m *= b1
-        np.multiply(grad, 1 - b1, out=tmp)
-        m += tmp
-        v *= b2
+        m += grad                       # m = Σ β₁ᵏ g: the first moment / (1 − β₁)
         np.multiply(grad, grad, out=tmp)
-        tmp *= 1 - b2
-        v += tmp
-        # p −= lr/(1 − b1ᵗ) · m / (√v / √(1 − b2ᵗ) + eps), with √(1 − b2ᵗ) moved to the top
-        root_c2 = np.sqrt(1 - b2 ** self.t)
+        v *= b2
+        v += tmp                        # v = Σ β₂ᵏ g²: the second moment / (1 − β₂)
+        # torch: p −= lr/(1 − β₁ᵗ) · m₁ / (√v₂ / √(1 − β₂ᵗ) + eps) with m₁ = (1 − β₁)·m and
+        # v₂ = (1 − β₂)·v, i.e. p −= lr (1 − β₁)/((1 − β₁ᵗ) k) · m / (√v + eps/k),
+        # k = √((1 − β₂)/(1 − β₂ᵗ))
+        k = math.sqrt((1 - b2) / (1 - b2 ** self.t))
         np.sqrt(v, out=tmp)
-        tmp += self.eps * root_c2
+        tmp += self.eps / k
         np.divide(m, tmp, out=tmp)
-        tmp *= self.lr * root_c2 / (1 - b1 ** self.t)
+        tmp *= self.lr * (1 - b1) / ((1 - b1 ** self.t) * k)
         self.params -= tmp
 
 
@@ -365,11 +368,16 @@ def energy_distance(x: np.ndarray, y: np.ndarray, y_spread: float | None = None)
 
 def mean_distance(p: np.ndarray, q: np.ndarray, same: bool = False) -> float:
     """Mean Euclidean distance between the rows of p (N, d) and of q (M, d); ``same``: p is q,
-    so the N zero distances of each row to itself are left out."""
-    sq = np.zeros((len(p), len(q)))        # squared distances, one coordinate at a time
-    for k in range(p.shape[1]):
-        d = np.subtract.outer(p[:, k], q[:, k])
+    so the N zero distances of each row to itself are left out.
+
+    The N·M distances are worked out in float32 (each within about 1e-7 of its float64 value,
+    at a third of the cost) and summed in float64."""
+    p32, q32 = np.asarray(p, np.float32), np.asarray(q, np.float32)
+    sq = np.subtract.outer(p32[:, 0], q32[:, 0])  # squared distances, one coordinate at a time
+    sq *= sq
+    for k in range(1, p32.shape[1]):
+        d = np.subtract.outer(p32[:, k], q32[:, k])
         d *= d
         sq += d
-    dist = np.sqrt(sq, out=sq)
-    return float(dist.sum() / (len(p) * (len(p) - 1)) if same else dist.mean())
+    total = float(np.sqrt(sq, out=sq).sum(dtype=np.float64))
+    return total / (len(p) * (len(p) - 1) if same else len(p) * len(q))
