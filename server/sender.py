@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any, Coroutine
+from typing import Any, Awaitable, Coroutine
 
 from starlette.websockets import WebSocket, WebSocketState
 
@@ -27,7 +27,22 @@ class SlowClient(Exception):
     """The client did not take a message within the bound."""
 
 
-async def _resumed(coro: Coroutine[Any, Any, Any], awaiting: Any) -> None:
+def run_now(coro: Awaitable[Any]) -> asyncio.Future:
+    """Run ``coro`` on the caller's turn as far as it goes without waiting: a future done
+    already when it never had to wait (no task, no turn of the loop), else a task finishing
+    it from where it stopped."""
+    if not isinstance(coro, Coroutine):
+        return asyncio.ensure_future(coro)
+    try:
+        awaiting = coro.send(None)
+    except StopIteration as e:
+        fut = asyncio.get_running_loop().create_future()
+        fut.set_result(e.value)
+        return fut
+    return asyncio.ensure_future(_resumed(coro, awaiting))
+
+
+async def _resumed(coro: Coroutine[Any, Any, Any], awaiting: Any) -> Any:
     """Finish a coroutine started by hand (``coro.send(None)``) that stopped on ``awaiting``
     (what it yielded: a future, or None for a bare yield) — a task's steps, taken over."""
     while True:
@@ -42,8 +57,8 @@ async def _resumed(coro: Coroutine[Any, Any, Any], awaiting: Any) -> None:
             error = e
         try:
             awaiting = coro.send(None) if error is None else coro.throw(error)
-        except StopIteration:
-            return
+        except StopIteration as e:
+            return e.value
 
 
 class Sender:

@@ -42,7 +42,7 @@ from sims.base import ParamError, Sim
 from . import protocol as P
 from .first_messages import manifest_with, ready_of, scene_of
 from .pacer import Pacer, pacer
-from .sender import Sender, SlowClient
+from .sender import Sender, SlowClient, run_now
 from .session_commands import CommandCancelled, ServerCommand, SessionCommands
 from .threaded_steps import ThreadedSteps
 
@@ -66,7 +66,7 @@ class Phase(enum.Enum):
 
 class SimSession(SessionCommands):
     def __init__(self, ws: WebSocket, sim_cls: type[Sim], models_for: Callable[..., Awaitable[Any]],
-                 on_run: Callable[[], Awaitable[None]] | None = None,
+                 on_run: Callable[[], Awaitable[None] | None] | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  server_commands: dict[str, ServerCommand] | None = None,
                  observers: list[Any] | None = None, frames: P.FrameEncoding = "full",
@@ -78,7 +78,8 @@ class SimSession(SessionCommands):
         self.send_timeout = SEND_TIMEOUT_S if send_timeout is None else send_timeout
         self._last_state: dict | None = None   # what the client holds (delta frames)
         self._gone = threading.Event()         # set when the session ends: commands stop
-        self._dropped: asyncio.Future | None = None  # set (by a stuck send) to end serve()
+        self._dropped: BaseException | None = None   # why a task ended serve() (a stuck send)
+        self._receiving: asyncio.Task | None = None   # serve()'s task, waiting for a message
         self.sim_cls = sim_cls
         self.models_for = models_for
         self.on_run = on_run
@@ -183,30 +184,35 @@ class SimSession(SessionCommands):
 
     # ---- lifecycle ------------------------------------------------------------------------
     def _drop(self, reason: BaseException) -> None:  # from a task: the client stopped reading
-        if self._dropped is not None and not self._dropped.done():
-            self._dropped.set_exception(reason)
+        if self._dropped is None:
+            self._dropped = reason
+            if self._receiving is not None:
+                self._receiving.cancel()
 
     async def _receive(self) -> Message:
-        """The next ASGI receive event, or SlowClient once a task has dropped the session."""
-        assert self._dropped is not None
-        if self._dropped.done():
-            return self._dropped.result()
-        receive = asyncio.ensure_future(self.ws.receive())
-        await asyncio.wait({receive, self._dropped}, return_when=asyncio.FIRST_COMPLETED)
-        if receive.done():
-            return receive.result()
-        receive.cancel()
-        return self._dropped.result()   # raises SlowClient
+        """The next ASGI receive event, or SlowClient once a task has dropped the session
+        (it cancels the wait: no task or wait set per message, one turn of the loop)."""
+        if self._dropped is not None:
+            raise self._dropped
+        task = self._receiving = asyncio.current_task()
+        try:
+            return await self.ws.receive()
+        except asyncio.CancelledError:
+            if self._dropped is None or task is None or task.uncancel() > 0:
+                raise                  # not (only) ours: the server is shutting down
+            raise self._dropped from None
+        finally:
+            self._receiving = None
 
     async def serve(self) -> None:
         await self.ws.accept()
-        self._dropped = asyncio.get_running_loop().create_future()
         watchdog = asyncio.ensure_future(self.sender.watch())
         try:
             def on_progress(task: str, done: int, total: int) -> None:
                 asyncio.ensure_future(self._send_quietly(P.Progress(
                     task=task, done=done, total=total, kind="training")))
-            loader = asyncio.ensure_future(self.models_for(self.sim_cls.id, on_progress))
+            # models already loaded come back on this turn: ready goes without a task
+            loader = run_now(self.models_for(self.sim_cls.id, on_progress))
             # keep reading while the models load, so a closed tab or a flood is noticed
             while not loader.done():
                 receive = asyncio.ensure_future(self.ws.receive())
@@ -341,8 +347,8 @@ class SimSession(SessionCommands):
             self.fps = msg.fps
             if self.phase is not Phase.RUNNING:
                 self.phase = Phase.RUNNING
-                if self.on_run is not None:
-                    asyncio.ensure_future(self.on_run())
+                if self.on_run is not None and (told := self.on_run()) is not None:
+                    asyncio.ensure_future(told)
                 if self.sim_cls.threaded_step:
                     self.run_task = asyncio.ensure_future(self._run())
                 elif self._step_now():     # the first frame goes now, from this handler

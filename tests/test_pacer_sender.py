@@ -158,3 +158,29 @@ def test_a_session_added_while_the_pacer_sleeps_wakes_it_when_due_sooner():
         pacer.remove(late)
         pacer._task.cancel()
     run(main())
+
+
+def test_run_now_answers_on_the_callers_turn_what_never_waits_and_finishes_the_rest():
+    from server.sender import run_now
+
+    async def at_once():
+        return 7
+
+    async def later(gate: asyncio.Event):
+        await gate.wait()
+        return 8
+
+    async def broken():
+        raise ValueError("no models")
+
+    async def main():
+        now = run_now(at_once())
+        assert now.done() and now.result() == 7
+        gate = asyncio.Event()
+        waiting = run_now(later(gate))
+        assert not waiting.done()
+        gate.set()
+        assert await waiting == 8
+        with pytest.raises(ValueError, match="no models"):
+            run_now(broken())
+    run(main())

@@ -193,11 +193,15 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
     if lookup is not None:
         lookup.add_done_callback(known)
 
-    async def on_run() -> None:
+    def on_run() -> None:   # on the way to the first frame: no task, no wait
+        def record(found: asyncio.Future) -> None:
+            if not found.cancelled() and found.exception() is None and found.result() is not None:
+                run_recorder(state).add(found.result(), sim_id)
         if lookup is not None:
-            await asyncio.wait({lookup})
-            if entry["student"] is not None:
-                run_recorder(state).add(entry["student"], sim_id)
+            if lookup.done():
+                record(lookup)
+            else:
+                lookup.add_done_callback(record)
 
     session = SimSession(websocket, cls, runtime.models, on_run=on_run,
                          server_commands=runtime.server_commands.get(sim_id),
