@@ -77,7 +77,9 @@ def _serve(args: argparse.Namespace) -> int:
     _raise_open_files()
     for name in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(name).addFilter(_RedactTokens())
+    access_log = args.access_log if args.access_log is not None else not args.class_mode
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
+                access_log=access_log,
                 **WEBSOCKET_OPTIONS, limit_concurrency=MAX_CONNECTIONS,
                 timeout_keep_alive=KEEP_ALIVE_SECONDS, h11_max_incomplete_event_size=16 * 1024,
                 # X-Forwarded-For names the client only when a trusted proxy sent it
@@ -164,6 +166,10 @@ def main(argv: list[str] | None = None) -> int:
                         "`lecture grade-worker` processes")
     s.add_argument("--node", metavar="NAME",
                    help="this process's name behind a load balancer (see docs/deploy.md)")
+    s.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=None,
+                   help="a line per request on stdout (default: on, off with --class-mode: a "
+                        "class's few hundred requests a second would spend a few percent of "
+                        "the server's one core on them; errors are logged either way)")
     s.set_defaults(func=_serve)
 
     w = sub.add_parser("grade-worker", help="grade submissions queued in a shared database")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import Iterable
 
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
@@ -19,8 +20,10 @@ def first_attempts(db: Session):
                       .join(first, first.c.id == QuizAttempt.id)).all()
 
 
-def class_progress(db: Session) -> list[dict]:
-    """One dict per student (registration order): identity and progress."""
+def class_progress(db: Session, unwritten_visits: Iterable[tuple[str, int]] = ()) -> list[dict]:
+    """One dict per student (registration order): identity and progress. ``unwritten_visits``:
+    (student, chapter) opened but not written yet, taken before these statements run."""
+    unwritten = list(unwritten_visits)
     students = db.execute(select(Student.id, Student.name, Student.email, Student.created_at,
                                  Student.join_hash, Student.joined_at)
                           .order_by(Student.created_at, Student.id)).all()
@@ -28,6 +31,10 @@ def class_progress(db: Session) -> list[dict]:
     for sid, ch in db.execute(select(ChapterVisit.student_id, ChapterVisit.chapter_id)
                               .order_by(ChapterVisit.chapter_id)):
         opened[sid].append(ch)
+    for sid, ch in unwritten:
+        if ch not in opened[sid]:
+            opened[sid].append(ch)
+            opened[sid].sort()
     runs: dict[str, dict[str, int]] = defaultdict(dict)
     for sid, sim, n in db.execute(select(SimRun.student_id, SimRun.sim_id, SimRun.runs)):
         runs[sid][sim] = n

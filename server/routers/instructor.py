@@ -22,6 +22,7 @@ from ..instructor.progress import class_progress, item_analysis
 from ..instructor.regrade import Busy, Regrades
 from ..instructor.roster import RosterInvalid, import_roster, reissue
 from ..labs.registry import registry
+from .chapters import visit_recorder
 from .errors import errors
 
 
@@ -196,7 +197,8 @@ def students(request: Request, db: Session = Depends(get_db)) -> dict:
     return {"join_code": request.app.state.join_code,
             "chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
                           "quiz": c.quiz} for c in content.chapters()],
-            "labs": _labs(), "students": class_progress(db)}
+            "labs": _labs(),
+            "students": class_progress(db, visit_recorder(request.app.state).pending())}
 
 
 class QuizItems(BaseModel):

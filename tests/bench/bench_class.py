@@ -316,6 +316,65 @@ async def idle_baseline(base: str, course: dict, args, rounds: int = 15) -> Stat
     return idle
 
 
+async def cpu_per_endpoint(base: str, course: dict, pid: int, rounds: int) -> dict[str, float]:
+    """The server's CPU time per request of each endpoint of the class's mix, ``rounds``
+    requests one at a time (everything the process does for them: HTTP, the app, its worker
+    threads, the access log). Registrations, quiz answers and first visits use fresh students
+    from their own address, so no limit refuses them and every visit is a new one."""
+    c = Http(*host_port(base), local="127.0.250.2")
+    ins = {"Authorization": f"Bearer {TOKEN}"}
+    chapters = course["chapters"]
+    ch = next(ch for ch in chapters if ch["quiz"])
+    quiz = course["quizzes"][ch["quiz"]]
+    body = {"name": "CPU"} | ({"join_code": course["join"]} if course["join"] else {})
+    tokens: list[str] = []
+    out: dict[str, float] = {}
+
+    async def measure(label: str, calls: list[tuple]) -> None:
+        cpu0 = cpu_seconds(pid)
+        for method, path, json_body, headers in calls:
+            status, _, data = await c.request(method, path, json_body, headers)
+            if status not in (200, 201):
+                raise RuntimeError(f"{label}: {status} {data[:160]!r}")
+            if label == "POST /api/students":
+                tokens.append(json.loads(data)["token"])
+        out[label] = (cpu_seconds(pid) - cpu0) / len(calls) * 1000
+
+    def auth(token: str) -> dict[str, str]:
+        return {"Authorization": f"Bearer {token}"}
+
+    try:
+        await measure("GET / (page)", [("GET", "/", None, None)] * rounds)
+        await measure("POST /api/students", [("POST", "/api/students", body, None)] * rounds)
+        await measure("GET /chapters/{id} (page)",
+                      [("GET", f"/chapters/{ch['id']}", None, None)] * rounds)
+        first = [("GET", f"/api/chapters/{x['id']}", None, auth(t))
+                 for t in tokens for x in chapters][:rounds]
+        await measure("GET /api/chapters/{id} (first visit)", first)
+        await measure("GET /api/chapters/{id} (again)", first)
+        await measure("GET /api/me", [("GET", "/api/me", None, auth(tokens[0]))] * rounds)
+        answers = [("POST", f"/api/quizzes/{quiz['id']}/answers", {"choice": k % 2}, auth(t))
+                   for t in tokens for k in range(20)][:rounds]
+        await measure("POST quiz answer", answers)
+        lab = next((x["lab"] for x in chapters if x["lab"]), None)
+        if lab:
+            await measure("GET /api/labs/{id}", [("GET", f"/api/labs/{lab}", None, None)] * rounds)
+        for label, path in INSTRUCTOR_PATHS.items():
+            await measure(label, [("GET", path, None, ins)] * max(10, rounds // 10))
+    finally:
+        await c.aclose()
+    return out
+
+
+def mix_average(cpu: dict[str, float], stats: Stats) -> float:
+    """CPU per request averaged over the class's mix (each endpoint weighted by its count in
+    the class run; the chapter's API call at its first-visit cost), grading left out."""
+    weights = {label: len(t) for label, t in stats.times.items() if not is_grading(label)}
+    cost = {**cpu, "GET /api/chapters/{id}": cpu.get("GET /api/chapters/{id} (first visit)", 0.0)}
+    known = {k: n for k, n in weights.items() if k in cost}
+    return sum(cost[k] * n for k, n in known.items()) / max(1, sum(known.values()))
+
+
 async def load_course(base: str, args) -> dict:
     from tests.labs.conftest import source
     async with httpx.AsyncClient(base_url=base, timeout=60) as c:
@@ -334,6 +393,14 @@ async def run(args, base: str, pid: int) -> dict:
     course = await load_course(base, args)
     idle = await idle_baseline(base, course, args)
     table("Idle server (baseline, same run)", idle)
+    cpu_each: dict[str, float] = {}
+    if args.cpu_rounds:
+        load_cpu = os.getloadavg()[0]
+        cpu_each = await cpu_per_endpoint(base, course, pid, args.cpu_rounds)
+        print(f"\nServer CPU per request, one at a time ({args.cpu_rounds} each, instructor "
+              f"{max(10, args.cpu_rounds // 10)}; load average {load_cpu:.1f})")
+        for label, ms in cpu_each.items():
+            print(f"  {label:40s} {ms:6.2f} ms")
 
     stats = Stats()
     stop = asyncio.Event()
@@ -375,6 +442,9 @@ async def run(args, base: str, pid: int) -> dict:
     print(f"\nserver CPU: {cpu:.1f} s over {elapsed:.0f} s ({cpu / elapsed * 100:.0f} % of one "
           f"core), {cpu / max(1, requests) * 1000:.2f} ms per request ({requests} requests); "
           f"load average {load0:.1f} → {load:.1f} on {os.cpu_count()} CPUs")
+    if cpu_each:
+        print(f"CPU per request over the class's mix (one at a time, weighted by the counts "
+              f"above): {mix_average(cpu_each, stats):.2f} ms")
     print(f"errors: {errors} (target 0); worst p99 outside grading: {worst[1]['p99_ms']:.1f} ms "
           f"({worst[0]}; target ≤ {TARGET_MS:g} ms); grading p50 {pct(grading, 0.5):.0f} ms, "
           f"p99 {pct(grading, 0.99):.0f} ms over {len(grading)}")
@@ -387,7 +457,9 @@ async def run(args, base: str, pid: int) -> dict:
             "cut_off": len(pending), "grading_p50_ms": pct(grading, 0.5),
             "grading_p99_ms": pct(grading, 0.99), "idle_worst_p99_ms": max(idle_outside),
             "server_cpu_ms_per_request": cpu / max(1, requests) * 1000,
-            "load_average": [load0, load], "endpoints": summary, "met": met}
+            "load_average": [load0, load], "endpoints": summary, "met": met,
+            "cpu_ms_per_request": cpu_each,
+            "cpu_ms_mix": mix_average(cpu_each, stats) if cpu_each else None}
 
 
 def main() -> int:
@@ -412,6 +484,11 @@ def main() -> int:
     p.add_argument("--profile-gil", action="store_true",
                    help="profile only the thread holding the GIL (what the event loop waits on)")
     p.add_argument("--json", action="store_true", help="end with a JSON line of the figures")
+    p.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=None,
+                   help="pass --access-log / --no-access-log to the server (default: its own)")
+    p.add_argument("--cpu-rounds", type=int, default=200,
+                   help="requests per endpoint for the server's CPU per request, one at a time "
+                        "before the class (0: skip)")
     args = p.parse_args()
     port = free_port()
     base = f"http://127.0.0.1:{port}"
@@ -421,7 +498,9 @@ def main() -> int:
         env = {**os.environ, **SERVE_ENV, "LECTURE_INSTRUCTOR_TOKEN": TOKEN}
         cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--data-dir", tmp,
                "--no-train", "--no-viser"] + (["--class-mode"] if args.class_mode else []) \
-            + (["--dev-grader"] if args.dev_grader else [])
+            + (["--dev-grader"] if args.dev_grader else []) \
+            + ([] if args.access_log is None else
+               ["--access-log" if args.access_log else "--no-access-log"])
         log = open(Path(tmp) / "server.log", "wb")
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)

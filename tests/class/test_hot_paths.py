@@ -1,0 +1,128 @@
+"""The class's most frequent requests (SPEC §8, §10): what they may keep in memory — the
+token cache, the visits written in batches — never shows a stale or lost answer."""
+from __future__ import annotations
+
+import asyncio
+from types import SimpleNamespace
+
+from sqlalchemy import func, select
+
+from server.auth import Caller, TokenCache, token_cache
+from server.db import ChapterVisit, QuizAttempt
+from server.routers.chapters import VisitRecorder, visit_recorder
+
+
+def stored_visits(client, student_id: str) -> list[int]:
+    with client.app.state.db.session() as s:
+        return sorted(s.scalars(select(ChapterVisit.chapter_id)
+                                .where(ChapterVisit.student_id == student_id)))
+
+
+def flush_visits(client) -> None:
+    client.portal.call(visit_recorder(client.app.state).flush)
+
+
+def test_a_visit_shows_at_once_and_is_stored_once(client, join, instructor):
+    ada = join(client, "Ada")
+    for _ in range(3):
+        assert client.get("/api/chapters/3", headers=ada["headers"]).status_code == 200
+    # before the batch is written: the student's progress and the roster show it already
+    me = client.get("/api/me", headers=ada["headers"]).json()
+    assert me["progress"]["chapters_opened"] == [3]
+    roster = client.get("/api/instructor/students", headers=instructor).json()["students"]
+    assert [s["chapters_opened"] for s in roster if s["id"] == ada["id"]] == [[3]]
+    flush_visits(client)
+    assert stored_visits(client, ada["id"]) == [3]
+    client.get("/api/chapters/3", headers=ada["headers"])
+    client.get("/api/chapters/5", headers=ada["headers"])
+    flush_visits(client)
+    assert stored_visits(client, ada["id"]) == [3, 5]
+    assert client.get("/api/me", headers=ada["headers"]).json()["progress"]["chapters_opened"] == [3, 5]
+
+
+def test_a_chapter_with_a_wrong_token_is_served_and_records_nothing(client, join):
+    ada = join(client, "Ada")
+    r = client.get("/api/chapters/2", headers={"Authorization": "Bearer not-a-token"})
+    assert r.status_code == 200 and r.json()["id"] == 2 and r.json()["html"]
+    assert visit_recorder(client.app.state).pending() == []
+    assert client.get("/api/chapters/2").json()["prev"] == 1
+    assert stored_visits(client, ada["id"]) == []
+
+
+def test_a_rename_shows_at_once_although_the_caller_was_cached(client, join):
+    ada = join(client, "Ada")
+    assert client.get("/api/me", headers=ada["headers"]).json()["name"] == "Ada"
+    assert client.patch("/api/me", json={"name": "Ada L."}, headers=ada["headers"]).json()["name"] == "Ada L."
+    assert client.get("/api/me", headers=ada["headers"]).json()["name"] == "Ada L."
+    r = client.patch("/api/me", json={"name": "   "}, headers=ada["headers"])
+    assert r.status_code == 422 and "visible" in r.json()["detail"]
+    assert client.patch("/api/me", json={"name": "x"}).status_code == 401
+
+
+def test_an_acknowledged_answer_is_stored_and_counted(client, join):
+    ada = join(client, "Ada")
+    quiz = client.get("/api/quizzes").json()[0]
+    for n in (1, 2):
+        r = client.post(f"/api/quizzes/{quiz['id']}/answers", json={"choice": 0},
+                        headers=ada["headers"])
+        assert r.status_code == 200 and r.json()["attempt"] == n
+        with client.app.state.db.session() as s:   # another connection sees it: committed
+            assert s.scalar(select(func.count()).select_from(QuizAttempt)
+                            .where(QuizAttempt.student_id == ada["id"])) == n
+    assert client.post(f"/api/quizzes/{quiz['id']}/answers", json={"choice": 0}).status_code == 401
+    bad = client.post(f"/api/quizzes/{quiz['id']}/answers", json={"choice": 0},
+                      headers={"Authorization": "Bearer nope"})
+    assert bad.status_code == 401 and "not valid" in bad.json()["detail"]
+
+
+def test_the_token_cache_expires_and_skips_a_lookup_older_than_a_change():
+    now = [0.0]
+    cache = TokenCache(ttl=10.0, clock=lambda: now[0])
+    ada = Caller(id="a", name="Ada", email=None)
+    cache.put("d1", ada, cache.generation)
+    assert cache.get("d1") == ada
+    now[0] = 11.0
+    assert cache.get("d1") is None
+    seen = cache.generation            # a lookup starts …
+    cache.forget("a")                  # … the token changes meanwhile …
+    cache.put("d1", ada, seen)         # … so what it read is not kept
+    assert cache.get("d1") is None
+    cache.put("d2", ada, cache.generation)
+    cache.forget("a")
+    assert cache.get("d2") is None
+
+
+def test_no_token_cache_when_other_processes_share_the_database():
+    def state(dialect: str) -> SimpleNamespace:
+        return SimpleNamespace(db=SimpleNamespace(engine=SimpleNamespace(
+            dialect=SimpleNamespace(name=dialect))))
+    assert token_cache(state("postgresql")) is None
+    assert isinstance(token_cache(state("sqlite")), TokenCache)
+
+
+def test_a_failed_batch_of_visits_is_dropped_and_the_next_one_lands():
+    written: list[list[dict]] = []
+
+    class Recorder(VisitRecorder):
+        fail = True
+
+        def _write(self, rows: list[dict]) -> None:
+            if self.fail:
+                raise RuntimeError("disk full")
+            written.append(rows)
+
+    async def run() -> None:
+        r = Recorder(engine=None, every=0.01)
+        r.add("s1", 1)
+        await r.flush()
+        assert r.pending() == [] and written == []
+        r.fail = False
+        r.add("s1", 1)
+        r.add("s1", 1)
+        r.add("s2", 4)
+        assert sorted(r.pending()) == [("s1", 1), ("s2", 4)]
+        await asyncio.sleep(0.1)       # written by its own timer
+        assert [(w["student_id"], w["chapter_id"]) for w in written[0]] == [("s1", 1), ("s2", 4)]
+        r.add("s1", 1)                 # stored already: nothing to write
+        assert r.pending() == []
+    asyncio.run(run())
