@@ -140,12 +140,12 @@ class _Process:
         self.close()
 
 
-def spawn(limits: Limits, dev_mode: bool, workers: int) -> _Process:
+def spawn(limits: Limits, dev_mode: bool, workers: int, nice: int = NICE) -> _Process:
     """Start a grading process and wait for its ``ready`` (its grader started and
     self-tested, available or not)."""
     ours, theirs = socket.socketpair()
     cmd = [sys.executable, "-m", "server.labs.host_child", "--fd", str(theirs.fileno()),
-           "--parent", str(os.getpid()), "--workers", str(workers), "--nice", str(NICE),
+           "--parent", str(os.getpid()), "--workers", str(workers), "--nice", str(nice),
            "--limits", json.dumps(dataclasses.asdict(limits))]
     try:
         popen = subprocess.Popen(cmd + (["--dev-grader"] if dev_mode else []),
@@ -177,10 +177,11 @@ class GradingHost:
     Thread-safe: the app's grading threads call :meth:`grade` at once."""
 
     def __init__(self, limits: Limits | None = None, dev_mode: bool = False, *,
-                 workers: int = 4):
+                 workers: int = 4, nice: int = NICE):
         self.limits = limits or Limits()
         self.dev_mode = dev_mode
         self.workers = max(1, int(workers))
+        self.nice = nice
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._proc: _Process | None = None
@@ -201,7 +202,7 @@ class GradingHost:
 
     def _start_once(self) -> bool:
         try:
-            proc = spawn(self.limits, self.dev_mode, self.workers)
+            proc = spawn(self.limits, self.dev_mode, self.workers, self.nice)
         except Exception as e:  # noqa: BLE001 - reported in status(), retried
             log.error("the grading process did not start: %s", e)
             with self._lock:

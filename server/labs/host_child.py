@@ -20,7 +20,6 @@ import argparse
 import json
 import logging
 import os
-import queue
 import signal
 import socket
 import sys
@@ -41,9 +40,13 @@ class Host:
         self.sock = sock
         self.grader = grader
         self.labs = registry()
-        self.jobs: queue.Queue = queue.Queue()
         self.done = threading.Event()
         self._send_lock = threading.Lock()
+        # the grading threads take turns reading the pipe (a leader and its followers): the
+        # one that reads a submission grades it, and the next idle one reads on, so no
+        # submission waits for a hand-over from a reading thread to a grading one
+        self._messages = read_messages(sock)
+        self._read_lock = threading.Lock()
         self._told: object = None
         self._threads = [threading.Thread(target=self._work, name=f"grade-{i}", daemon=True)
                          for i in range(max(1, workers))]
@@ -84,11 +87,14 @@ class Host:
             pass
 
     def _work(self) -> None:
-        while True:
-            msg = self.jobs.get()
-            if msg is None:
+        while not self.done.is_set():
+            with self._read_lock:
+                msg = next(self._messages, None)
+            if msg is None or msg.get("t") == "stop":    # the pipe closed, or asked to
+                self.stop_reading()
                 return
-            self.send(self._grade(msg))
+            if msg.get("t") == "grade":
+                self.send(self._grade(msg))
 
     def _grade(self, msg: dict) -> dict:
         job = msg.get("id")
@@ -109,18 +115,13 @@ class Host:
         return {"t": "done", "id": job, "result": result.model_dump_json().encode()}
 
     def serve(self, parent: int) -> None:
-        for t in self._threads:
-            t.start()
+        """Grade until the app says stop or goes away."""
+        self.tell_status("ready")            # the app's first message from here
         threading.Thread(target=self._watch, args=(parent,), name="grading-watch",
                          daemon=True).start()
-        self.tell_status("ready")
-        for msg in read_messages(self.sock):
-            kind = msg.get("t")
-            if kind == "stop":
-                break
-            if kind == "grade":
-                self.jobs.put(msg)
-        self.done.set()
+        for t in self._threads:
+            t.start()
+        self.done.wait()
 
 
 def main(argv: list[str] | None = None) -> int:

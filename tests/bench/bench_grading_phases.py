@@ -15,10 +15,14 @@ milliseconds per submission, in the process that spends it:
   that run the token lookup, the grading threads (admission, queue, the driver without a
   sandbox) and the result writer (the SQLite commit);
 * the admission and fair queue alone (LabService, a job that does nothing);
+* ``--compare [--rate 2]``: ``bench_grading``'s 16 clients (paced, or back to back with
+  ``--rate 0``) against the old in-process grading, the grading process at nice 0 and as served
+  (nice 5), one after the other in the same run: the pipe hop and the priority, apart;
 * ``--web-cpu``: the real server as served (the real sandboxed grader), each lab's reference
   POSTed one at a time, and the CPU per submission of the web (uvicorn) process itself beside
   that of every process below it (the grading process, its zygote and the children): what the
-  trusted grading work leaves on the web process's one core.
+  trusted grading work leaves on the web process's one core; beside it, in the same run, the
+  old way (the web process owning the grader and running the hidden tests itself).
 
 The machine is shared: the figures are medians (sandbox) or means (HTTP) over --runs; the
 load average is printed beside them.
@@ -212,16 +216,102 @@ def profile_admission(runs: int) -> float:
     return cpu
 
 
-def profile_web_cpu(lab_ids: list[str], runs: int) -> dict[str, tuple[float, float]]:
+#: the ways of grading the comparisons serve: the old in-process one, and the grading process
+#: without and with its lower priority (as served)
+VARIANTS = {"web": "hidden tests in the web process", "process0": "grading process, nice 0",
+            "process": "grading process, nice 5 (as served)"}
+
+
+def serve_variant(port: int, data_dir: str, variant: str) -> None:
+    """The server as ``bench_grading`` serves it (budgets lifted), grading one of VARIANTS'
+    ways: ``web`` is the old one, the sandboxed grader owned by the web process and the
+    hidden tests on its grading threads."""
+    from contextlib import asynccontextmanager
+
+    import uvicorn
+
+    from server.app import create_app
+    from server.grader import Grader
+    from server.labs.host import GradingHost
+    from server.labs.service import WORKERS, LabService
+    from server.settings import Settings
+
+    settings = Settings(data_dir=Path(data_dir), train_on_startup=False, viser=False,
+                        start_grader=(variant == "process"), rate_limit_per_minute=1_000_000,
+                        instructor_token="bench-instructor")
+    app = create_app(settings)
+    app.state.lab_service = LabService(1_000_000, per_address=10_000, student_seconds=1e9,
+                                       address_seconds=1e9)
+    inner = app.router.lifespan_context
+
+    @asynccontextmanager
+    async def lifespan(a):
+        async with inner(a) as state:
+            if variant != "process":
+                a.state.grader = Grader() if variant == "web" else GradingHost(workers=WORKERS,
+                                                                                nice=0)
+                a.state.grader.start()
+            yield state
+            if variant != "process":
+                a.state.grader.stop()
+
+    app.router.lifespan_context = lifespan
+    uvicorn.run(app, host="127.0.0.1", port=port, log_level="warning", access_log=False)
+
+
+def start_variant(data_dir: str, variant: str):
+    import subprocess
+
+    import httpx
+
+    from bench_grading import free_port
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, __file__, "--serve-variant", str(port), data_dir,
+                             variant], cwd=ROOT)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            if httpx.get(f"{base}/healthz", timeout=2).json()["grader"].get("available"):
+                return proc, base
+        except (httpx.HTTPError, ValueError):
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    sys.exit("the server did not start")
+
+
+def compare_http(lab_id: str, clients: int, per_client: int, rate: float) -> dict:
+    """bench_grading's clients (paced at ``rate`` a second each, or back to back) against
+    each of VARIANTS in turn, in this one run."""
+    import asyncio
+
+    from bench_grading import run_clients
+    code = (ROOT / "labs" / lab_id / "reference.py").read_text()
+    out = {}
+    for variant in VARIANTS:
+        with tempfile.TemporaryDirectory() as d:
+            proc, base = start_variant(d, variant)
+            try:
+                out[variant] = asyncio.run(run_clients(base, lab_id, code, clients, per_client,
+                                                       rate=rate, server_pid=proc.pid))
+            finally:
+                proc.terminate()
+                proc.wait(10)
+    return out
+
+
+def profile_web_cpu(lab_ids: list[str], runs: int, where: str) -> dict[str, tuple[float, float]]:
     """Per lab: CPU seconds per graded POST of the web process alone, and of everything
-    below it (the real server, the real sandbox, one submission at a time)."""
+    below it (the real server, the real sandbox, one submission at a time). ``where``:
+    ``process`` (as served: the grading process) or ``web`` (the old in-process grading)."""
     import httpx
 
     from bench_grading import start_server, tree_cpu
 
     out = {}
     with tempfile.TemporaryDirectory() as d:
-        proc, base = start_server("sandbox", d)
+        proc, base = start_server("sandbox", d) if where == "process" else start_variant(d, "web")
         try:
             with httpx.Client(base_url=base, timeout=30) as c:
                 token = c.post("/api/students", json={"name": "b"}).json()["token"]
@@ -246,21 +336,46 @@ def profile_web_cpu(lab_ids: list[str], runs: int) -> dict[str, tuple[float, flo
 
 
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--serve-variant":
+        serve_variant(int(sys.argv[2]), sys.argv[3], sys.argv[4])
+        return
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=60)
     ap.add_argument("--lab", default="mean-vs-mode")
     ap.add_argument("--web-cpu", action="store_true",
                     help="only the web process's CPU per graded submission, for every lab")
+    ap.add_argument("--compare", action="store_true",
+                    help="bench_grading's 16 clients against each way of grading, same run")
+    ap.add_argument("--rate", type=float, default=2.0,
+                    help="with --compare: submissions a second per client (0 = back to back)")
+    ap.add_argument("--per-client", type=int, default=20)
     args = ap.parse_args()
+    if args.compare:
+        load0 = os.getloadavg()[0]
+        rows = compare_http(args.lab, 16, args.per_client, args.rate)
+        mode = f"each paced at {args.rate:g}/s" if args.rate else "back to back"
+        print(f"lab {args.lab} · 16 clients {mode} · load average {load0:.1f} → "
+              f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+        for variant, r in rows.items():
+            print(f"  {VARIANTS[variant]:38s} n={r['n']:4d}  p50 {r['p50_ms']:6.1f} ms  p99 "
+                  f"{r['p99_ms']:6.1f} ms  {r['per_s']:6.1f} /s  server CPU {r['server_cpu_ms']:.1f}"
+                  f" ms a POST" + (f"  failures {r['failures']}" if r["failures"] else ""))
+        return
     if args.web_cpu:
         from server.labs.registry import LAB_IDS
         load0 = os.getloadavg()[0]
-        figures = profile_web_cpu(list(LAB_IDS), args.runs)
+        figures = {where: profile_web_cpu(list(LAB_IDS), args.runs, where)
+                   for where in ("web", "process")}
         print(f"{args.runs} submissions per lab, one at a time, real server and sandbox · load "
               f"average {load0:.1f} → {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-        print(f"  {'lab':20s} {'web process':>12s} {'below it':>12s}  (CPU ms per submission)")
-        for lab_id, (web, below) in figures.items():
-            print(f"  {lab_id:20s} {1e3 * web:12.1f} {1e3 * below:12.1f}")
+        print(f"  CPU ms per submission  {'hidden tests in the web process':>34s}"
+              f"  {'in the grading process (as served)':>36s}")
+        print(f"  {'lab':20s} {'web process':>17s} {'below it':>16s} {'web process':>19s} "
+              f"{'below it':>16s}")
+        for lab_id in LAB_IDS:
+            (w0, b0), (w1, b1) = figures["web"][lab_id], figures["process"][lab_id]
+            print(f"  {lab_id:20s} {1e3 * w0:17.1f} {1e3 * b0:16.1f} {1e3 * w1:19.1f} "
+                  f"{1e3 * b1:16.1f}")
         return
     from server.labs.registry import Registry
     reg = Registry()
