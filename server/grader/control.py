@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from .limits import Limits
+from .channel import EXITED, FORK, FORKED
 
 
 class SandboxUnavailable(RuntimeError):
@@ -53,10 +54,10 @@ class ZygoteClient:
         self.limits = limits
         parent_sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         package_dir = str(Path(__file__).resolve().parent)
+        from .zygote import BOOT  # not at the top: importing it pins BLAS threads in this process
+
         env = {"PATH": "/usr/bin:/bin", "LANG": "C.UTF-8", "OPENBLAS_NUM_THREADS": "1",
                "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1"}
-        from .zygote import BOOT
-
         self.proc = subprocess.Popen(
             [sys.executable, "-I", "-c", BOOT, package_dir, str(child_sock.fileno()),
              json.dumps({**dataclasses.asdict(limits), "skip_layers": list(skip_layers),
@@ -87,16 +88,20 @@ class ZygoteClient:
                 data, fds, _flags, _addr = socket.recv_fds(self.sock, 65536, 4)
                 if not data:
                     break
-                msg = json.loads(data)
-                op = msg.get("op")
-                if op == "exited":
+                if data[:1] == b"X" and len(data) == EXITED.size:
+                    _, pid, status, cpu, faults = EXITED.unpack(data)
                     with self.lock:
-                        slot = self.exits.pop(msg["pid"], None)
+                        slot = self.exits.pop(pid, None)
                     if slot is not None:
-                        slot.status, slot.cpu = msg["status"], msg["cpu"]
-                        slot.faults = msg.get("faults")
+                        slot.status, slot.cpu, slot.faults = status, cpu, faults
                         slot.event.set()
                     continue
+                if data[:1] == b"F" and len(data) == FORKED.size:
+                    _, req_id, pid = FORKED.unpack(data)
+                    msg: Any = {"op": "forked", "id": req_id, "pid": pid}
+                else:
+                    msg = json.loads(data)
+                op = msg.get("op")
                 with self.lock:
                     waiter = self.pending.pop(msg.get("id"), None)
                     if op == "forked" and len(fds) == 3:
@@ -134,7 +139,7 @@ class ZygoteClient:
                 raise SandboxUnavailable(self.death_reason or "the zygote is not running")
             req_id = next(self.ids)
             self.pending[req_id] = waiter
-            self.sock.send(json.dumps({"op": "fork", "id": req_id}).encode())
+            self.sock.send(FORK.pack(req_id))
         if not event.wait(timeout):
             with self.lock:
                 self.pending.pop(req_id, None)

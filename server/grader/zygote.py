@@ -7,13 +7,14 @@ It is started with a clean environment (no server secrets, BLAS pinned to one th
 memory, so the zygote holds nothing but code. It never sees submissions either; a child
 receives its code from the parent over its own pipe.
 
-Control channel (SOCK_SEQPACKET, one JSON message per packet):
-  parent -> zygote  {"op": "fork", "id": n}
-  zygote -> parent  {"op": "ready", "pid", "vm_size", "threads", "landlock_abi"}
-                    {"op": "forked", "id", "pid"} + fds [pidfd, request write end, result read end]
+Control channel (see channel.py):
+  parent -> zygote  FORK      request id
+  zygote -> parent  {"op": "ready", "pid", "vm_size", "threads", "landlock_abi", ...}
+                    FORKED    b"F", request id, pid + fds [pidfd, request write end, result read end]
                     {"op": "fork_failed", "id", "error"}
-                    {"op": "exited", "pid", "status", "cpu", "faults"}   (wait4 status, rusage
-                                                  CPU seconds and minor page faults)
+                    EXITED    b"X", pid, wait4 status, rusage CPU seconds, minor page faults
+Every page the zygote writes between two forks is a copy-on-write fault while a child lives:
+its loop stays small.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ import signal
 import socket
 import sys
 import tempfile
+
+from .channel import EXITED, FORK, FORKED, THREE_FDS
 
 # Pinned before numpy is imported: otherwise OpenBLAS starts worker threads, and a forked
 # copy of a multi-threaded process is not safe (and counts against NPROC).
@@ -54,6 +57,8 @@ PRELOAD = [
 _libc_fork = ctypes.CDLL(None, use_errno=True).fork
 _libc_fork.restype = ctypes.c_int
 
+_RIGHTS = (socket.SOL_SOCKET, socket.SCM_RIGHTS)
+
 
 def _preload() -> None:
     import importlib
@@ -77,12 +82,8 @@ def _preload() -> None:
     _t.localtime()
 
 
-def _send(sock: socket.socket, msg: dict, fds: list[int] | None = None) -> None:
-    data = json.dumps(msg).encode()
-    if fds:
-        socket.send_fds(sock, [data], fds)
-    else:
-        sock.send(data)
+def _send(sock: socket.socket, msg: dict) -> None:
+    sock.send(json.dumps(msg).encode())
 
 
 def main(ctrl_fd: int, limits_json: str) -> None:
@@ -126,11 +127,11 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     _send(ctrl, {"op": "ready", "pid": os.getpid(), "vm_size": layers.zygote_vm_size(),
                  "threads": threads, "landlock_abi": layers.landlock_abi(),
                  "uid": os.geteuid(), "shared_ns": limits["shared_ns"], "empty_root": empty_root})
+    watched: list[socket.socket | int] = [ctrl, wake_r]
     try:
         while True:
             try:
-                watched: list[socket.socket | int] = [ctrl, wake_r]
-                ready, _, _ = select.select(watched, [], [])
+                ready = select.select(watched, [], [])[0]
             except InterruptedError:
                 continue
             if wake_r in ready:
@@ -141,12 +142,11 @@ def main(ctrl_fd: int, limits_json: str) -> None:
                     pass
                 _reap(ctrl)
             if ctrl in ready:
-                data = ctrl.recv(65536)
+                data = ctrl.recv(64)
                 if not data:
                     return  # the server went away
-                msg = json.loads(data)
-                if msg.get("op") == "fork":
-                    _fork(ctrl, msg["id"], limits, empty_root, (wake_r, wake_w), child, layers)
+                if len(data) == FORK.size:
+                    _fork(ctrl, FORK.unpack(data)[0], limits, empty_root, child, layers)
     finally:
         try:
             os.rmdir(empty_root)
@@ -162,8 +162,7 @@ def _reap(ctrl: socket.socket) -> None:
             return
         if pid == 0:
             return
-        _send(ctrl, {"op": "exited", "pid": pid, "status": status,
-                     "cpu": usage.ru_utime + usage.ru_stime, "faults": usage.ru_minflt})
+        ctrl.send(EXITED.pack(b"X", pid, status, usage.ru_utime + usage.ru_stime, usage.ru_minflt))
 
 
 def _fork_process() -> int:
@@ -182,7 +181,7 @@ def _fork_process() -> int:
     return pid
 
 
-def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module, layers_module) -> None:
+def _fork(ctrl, req_id, limits, empty_root, child_module, layers_module) -> None:
     try:
         req_r, req_w = os.pipe()
         resp_r, resp_w = os.pipe()
@@ -215,7 +214,7 @@ def _fork(ctrl, req_id, limits, empty_root, wake_fds, child_module, layers_modul
         _send(ctrl, {"op": "fork_failed", "id": req_id, "error": f"pidfd_open: {e}"})
         return
     try:
-        _send(ctrl, {"op": "forked", "id": req_id, "pid": pid}, [pidfd, req_w, resp_r])
+        ctrl.sendmsg([FORKED.pack(b"F", req_id, pid)], [(*_RIGHTS, THREE_FDS.pack(pidfd, req_w, resp_r))])
     finally:
         for fd in (pidfd, req_w, resp_r):
             os.close(fd)
