@@ -201,7 +201,7 @@ class Discriminator:
         work = self._scratch(len(z_expert) + len(z_policy))
         self._load(work, z_expert, z_policy)
         logit = self._forward(work)[0]
-        # D > 0.5 exactly where the logit is > 0 (``prob`` rounds the same way)
+        # both sets in one pass, decided as ``prob`` decides
         expert = sigmoid(logit[:len(z_expert)].astype(np.float64)) > 0.5
         policy = sigmoid(logit[len(z_expert):].astype(np.float64)) <= 0.5
         return 0.5 * float(expert.mean() + policy.mean())
@@ -209,7 +209,8 @@ class Discriminator:
 
 class _Work:
     """A discriminator's work arrays for passes over n pairs: each layer's input (d_in + 1, n)
-    whose last row is ones, the logits, and per hidden layer the backward pass's buffers."""
+    whose last row is ones, the logits and their gradient, and per layer the backward pass's
+    buffers (layer 0's go unused: nothing flows back into the pairs)."""
 
     def __init__(self, shapes: list[tuple[int, int]], n: int):
         self.inputs = [np.ones((i + 1, n), np.float32) for i, _ in shapes]
