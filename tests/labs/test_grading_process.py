@@ -104,6 +104,27 @@ def test_the_hidden_tests_run_in_the_grading_process_not_in_the_web_process(app_
     assert health["available"] and health["layers"]["seccomp"] and health["process"]["pid"] == host.pid
 
 
+def test_a_regrade_runs_on_the_grading_process_too(app_client, monkeypatch):
+    from server.labs import driver
+    instructor = {"Authorization": "Bearer instructor-secret-for-tests"}
+    first = app_client.post("/api/labs/mean-vs-mode/submissions", json={"code": REF}).json()
+    ran_here: list[str] = []
+    real_run_one = driver._run_one
+    monkeypatch.setattr(driver, "_run_one",
+                        lambda test, *a: ran_here.append(test.name) or real_run_one(test, *a))
+    job = app_client.post("/api/instructor/labs/mean-vs-mode/regrade", headers=instructor)
+    assert job.status_code == 202, job.text
+    deadline = time.monotonic() + 60
+    while (done := app_client.get(f"/api/instructor/regrades/{job.json()['id']}",
+                                  headers=instructor).json())["state"] == "running":
+        assert time.monotonic() < deadline, done
+        time.sleep(0.05)
+    assert done["state"] == "done" and done["total"] == 1 and done["unchanged"] == 1, done
+    assert ran_here == []
+    again = app_client.get(f"/api/submissions/{first['id']}").json()
+    assert again["score"] == first["max_score"]
+
+
 def test_a_grading_process_killed_mid_run_is_replaced_and_the_grade_retried_once(host):
     from server.labs.registry import registry
     lab = registry().get("mean-vs-mode")
