@@ -116,6 +116,22 @@ class BoundsScene(StateModel):
     """the largest max_horizon a student may pick"""
 
 
+#: (bc policy, dagger policy, (k, k ahead) → the live step's tables), shared by every live
+#: fleet of the same policies: a class's 200 fleets build them once, not each its own
+_Tables = tuple[Any, Any, dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]]
+_shared_tables: list[_Tables] = []
+
+
+def _tables_of(bc: Any, dagger: Any) -> _Tables:
+    for held in _shared_tables:
+        if held[0] is bc and held[1] is dagger:
+            return held
+    held = (bc, dagger, {})
+    _shared_tables.append(held)
+    del _shared_tables[:-4]
+    return held
+
+
 EVALUATION = Evaluate({"episodes": Param("int", 1000, min=1, max=2000,
                                          label="episodes per horizon")},
                       what="{episodes} episodes per horizon")
@@ -151,6 +167,7 @@ class BoundsSim(Sim):
     def __init__(self, models: dict):
         super().__init__(models)
         self.policies = road.load_policies(models)
+        self._tables: _Tables | None = None     # the step's lookup tables (``_tables_of``)
 
     # ---- the live run: sweep H, drive a fleet of cars, accumulate their cost ----------------
     def scene(self) -> dict:
@@ -201,11 +218,11 @@ class BoundsSim(Sim):
         """For the curvatures (k, k ahead) of this step: each car's policy action and the
         expert's action by clipped (E, Ψ) cell, and each car's offset into them (its
         policy's block, and the sensors' saturation shift)."""
-        key = (id(self.policies["bc"]), id(self.policies["dagger"]))
-        if getattr(self, "_tables_key", None) != key:
-            self._tables_key = key
-            self._tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        held = self._tables.get((k0, k1))
+        bc, dagger = self.policies["bc"], self.policies["dagger"]
+        tables = self._tables
+        if tables is None or tables[0] is not bc or tables[1] is not dagger:
+            tables = self._tables = _tables_of(bc, dagger)
+        held = tables[2].get((k0, k1))
         if held is None:
             col = (k0 + 1) * 3 + k1 + 1     # observation_index = cell · 9 + col
             by_cell = [road.EXPERT_TABLE_ARRAY.reshape(-1, 9)[:, col]]
@@ -215,7 +232,7 @@ class BoundsSim(Sim):
             shift = road.E_SENSE * (2 * road.PSI_SENSE + 1) + road.PSI_SENSE
             offset = np.repeat([cells + shift, 2 * cells + shift], n)
             table = np.concatenate(by_cell)
-            held = self._tables[(k0, k1)] = (table, np.concatenate([table[:cells]] * 3), offset)
+            held = tables[2][(k0, k1)] = (table, np.concatenate([table[:cells]] * 3), offset)
         return held
 
     def state(self) -> dict:
