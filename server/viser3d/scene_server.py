@@ -11,8 +11,9 @@ raises a version. A pump thread wakes at most ``rate_hz`` times a second and han
 whose room changed to Viser's own event-loop thread, which updates each one's scene (inside
 ``client.atomic()``: one message window a viewer) and then encodes and sends it. Updating on
 that thread, all viewers in one hop, spares the GIL hand-over (and the wake-up of Viser's
-loop) after every viewer that updating from the pump thread cost, about half the process's
-CPU. All of it costs this process's CPU, not the app's.
+loop) after every viewer that updating from the pump thread cost: a fifth to a half of this
+process's CPU an update, measured on a loaded machine. All of it costs this process's CPU,
+not the app's.
 """
 from __future__ import annotations
 
