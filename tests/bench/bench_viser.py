@@ -16,10 +16,13 @@ then every scene update is read; decoding is left out, a browser does it on its 
 Then a bare FastAPI endpoint sends as many frames of the same size at the same rate
 (``bench_sessions.BARE_APP``): what the machine can deliver at all.
 
-Printed per run: frames/s, gap p50/p99/max, dropped sessions, and CPU time per frame of the
-app process and of its 3-D scene process (``server.viser3d.child``): the CPU figures hardly
-depend on what else the machine runs, the gaps do. SPEC §10's bar: p99 gap ≤ 100 ms, none
-dropped. On a shared machine compare the rows of one run, not figures across runs.
+Printed per run: frames/s, gap p50/p99/max, dropped sessions, the first frame after ``run``
+(p50/p99/max), CPU time per frame of the app process and of its 3-D scene process
+(``server.viser3d.child``), and each process's CPU by thread (named with ``py-spy dump`` when
+py-spy is installed; ``--spy PREFIX`` also records each run's stacks with it): the CPU figures
+hardly depend on what else the machine runs, the gaps do. SPEC §10's bar: p99 gap ≤ 100 ms,
+none dropped, first frame p50 ≤ 50 ms. On a shared machine compare the rows of one run, not
+figures across runs.
 """
 from __future__ import annotations
 
