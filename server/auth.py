@@ -88,6 +88,17 @@ async def require_instructor(request: Request,
                         headers={"WWW-Authenticate": "Bearer"})
 
 
+async def caller_or_401(request: Request, token: str | None) -> Caller:
+    """:func:`require_caller` from the cache on the event loop, else on a worker thread."""
+    caller = cached_caller(request, token)
+    return caller if caller is not None else await run_in_threadpool(_require, request, token)
+
+
+def _require(request: Request, token: str | None) -> Caller:
+    with request.app.state.db.engine.connect() as conn:
+        return require_caller(request, conn, token)
+
+
 def _is_student_token(request: Request, token: str | None) -> bool:
     with request.app.state.db.engine.connect() as conn:
         return signed_in(request, conn, token) is not None
@@ -232,3 +243,13 @@ def current_student_or_instructor(request: Request,
                                  "'Authorization: Bearer <token>'.",
                             headers={"WWW-Authenticate": "Bearer"})
     return Principal(student=student, instructor=False)
+
+
+async def rate_limited_async(name: str, key: str, request: Request, what: str) -> None:
+    """:func:`rate_limited` on the event loop when the limiter keeps its buckets in memory,
+    else on a worker thread (a limiter shared through the database does I/O)."""
+    limiter = request.app.state.rate_limits.get(name)
+    if getattr(limiter, "in_memory", False):
+        rate_limited(name, key, request, what)
+    else:
+        await run_in_threadpool(rate_limited, name, key, request, what)

@@ -13,8 +13,8 @@ from sqlalchemy import Connection, bindparam, func, insert, select, update
 from starlette.concurrency import run_in_threadpool
 
 from .. import content
-from ..auth import (bearer, forget_student, hash_token, new_token, rate_limited, require_caller,
-                    token_of)
+from ..auth import (bearer, forget_student, hash_token, new_token, rate_limited_async,
+                    require_caller, token_of)
 from ..db import ChapterVisit, QuizAttempt, SimRun, Student, Submission, new_id, utcnow
 from .chapters import visit_recorder
 from .errors import errors
@@ -38,16 +38,6 @@ async def register_limit(request: Request) -> None:
     """Student creation is rate limited per client address (SPEC §8)."""
     address = request.client.host if request.client else "unknown"
     await rate_limited_async("register", address, request, "new students from your address")
-
-
-async def rate_limited_async(name: str, key: str, request: Request, what: str) -> None:
-    """:func:`rate_limited` on the event loop when the limiter keeps its buckets in memory,
-    else on a worker thread (a limiter shared through the database does I/O)."""
-    limiter = request.app.state.rate_limits.get(name)
-    if getattr(limiter, "in_memory", False):
-        rate_limited(name, key, request, what)
-    else:
-        await run_in_threadpool(rate_limited, name, key, request, what)
 
 
 _ROSTER = select(Student.id, Student.name, Student.join_hash, Student.joined_at) \

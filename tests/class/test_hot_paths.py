@@ -6,10 +6,12 @@ import asyncio
 from types import SimpleNamespace
 
 from sqlalchemy import func, select
+from sqlalchemy.exc import OperationalError
 
 from server.auth import Caller, TokenCache, token_cache
-from server.db import ChapterVisit, QuizAttempt
+from server.db import ChapterVisit, QuizAttempt, utcnow
 from server.routers.chapters import VisitRecorder, visit_recorder
+from server.routers.quizzes import answer_writer
 
 
 def stored_visits(client, student_id: str) -> list[int]:
@@ -73,6 +75,43 @@ def test_an_acknowledged_answer_is_stored_and_counted(client, join):
     bad = client.post(f"/api/quizzes/{quiz['id']}/answers", json={"choice": 0},
                       headers={"Authorization": "Bearer nope"})
     assert bad.status_code == 401 and "not valid" in bad.json()["detail"]
+
+
+def test_answers_arriving_together_share_a_commit_each_acknowledged_after_it(client, join):
+    students = [join(client, f"S{i}") for i in range(3)]
+    writer = answer_writer(client.app.state)
+    batches: list[int] = []
+    write = writer._write
+
+    def counted(rows: list[dict]) -> list[int]:
+        batches.append(len(rows))
+        return write(rows)
+    writer._write = counted          # type: ignore[method-assign]
+
+    async def answer_all() -> list[int]:
+        return await asyncio.gather(*(
+            writer.store({"student_id": s["id"], "quiz_id": "q1", "choice": k % 2,
+                          "correct": False, "created_at": utcnow()})
+            for k in range(2) for s in students))
+    numbers = client.portal.call(answer_all)
+    assert numbers == [1, 1, 1, 2, 2, 2]
+    assert sum(batches) == 6 and len(batches) <= 2   # the first alone, the rest together
+    with client.app.state.db.session() as s:
+        assert s.scalar(select(func.count()).select_from(QuizAttempt)) == 6
+
+
+def test_an_answer_whose_commit_failed_is_not_acknowledged(client, join):
+    ada = join(client, "Ada")
+    writer = answer_writer(client.app.state)
+
+    def full_disk(rows: list[dict]) -> list[int]:
+        raise OperationalError("COMMIT", {}, Exception("database or disk is full"))
+    writer._write = full_disk        # type: ignore[method-assign]
+    r = client.post("/api/quizzes/q1/answers", json={"choice": 0}, headers=ada["headers"])
+    assert r.status_code == 503 and "nothing was changed" in r.json()["detail"]
+    del writer._write
+    r = client.post("/api/quizzes/q1/answers", json={"choice": 0}, headers=ada["headers"])
+    assert r.status_code == 200 and r.json()["attempt"] == 1
 
 
 def test_the_token_cache_expires_and_skips_a_lookup_older_than_a_change():
