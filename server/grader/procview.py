@@ -29,6 +29,20 @@ def proc_status(pid: int) -> dict[str, str]:
     return out
 
 
+def status_fields(pid: int, names: tuple[str, ...]) -> dict[str, str]:
+    """Just these fields of ``/proc/<pid>/status`` (the per-child vet: half the parent CPU of
+    reading them all into a dict)."""
+    with open(f"/proc/{pid}/status", "rb") as f:
+        data = b"\n" + f.read()
+    out = {}
+    for name in names:
+        start = data.find(b"\n" + name.encode() + b":")
+        if start >= 0:
+            start += len(name) + 2
+            out[name] = data[start:data.find(b"\n", start)].strip().decode()
+    return out
+
+
 def cpu_seconds(pid: int) -> float | None:
     """User + system CPU of the process ``pid`` so far (None once it is gone)."""
     try:
@@ -44,7 +58,7 @@ def lost_layers(pid: int, expected: dict[str, bool], claimed: dict) -> list[str]
     by its own report (``claimed``) or, for the key ones, seen from outside through /proc."""
     lost = [name for name, ok in expected.items() if ok and name in CHILD_LAYERS and not claimed.get(name)]
     try:
-        st = proc_status(pid)
+        st = status_fields(pid, ("Seccomp", "NoNewPrivs", "Uid"))
         if expected.get("seccomp") and st.get("Seccomp") != "2":
             lost.append("seccomp(/proc)")
         if expected.get("no_new_privs") and st.get("NoNewPrivs") != "1":
