@@ -132,13 +132,16 @@ class LiveSteps:
     """The reverse steps of one live batch: ``ddpm.denoise_step`` (the ε-network, then
     ``Schedule.ddpm_step`` or ``ddim_step``) with every per-step scalar worked out once per
     batch and the arrays updated in place — the same operations on the same values in the
-    same order, so the same numbers (a test checks it), at a fraction of the numpy calls."""
+    same order, so the same numbers (a test checks it), at a fraction of the numpy calls.
+    Read-only once built: one per net, sampler and timesteps serves every episode
+    (``live_steps``)."""
 
     def __init__(self, net: ddpm.NumpyEpsNet, schedule: ddpm.Schedule, timesteps: np.ndarray,
                  sampler: str):
         if sampler not in ddpm.SAMPLERS:
             raise ValueError(f"sampler must be one of {ddpm.SAMPLERS}, got {sampler!r}")
         assert net.c == 0, "the live batch has no conditioning"
+        self.net, self.schedule = net, schedule      # what it was built from
         self.sampler, self.clip = sampler, schedule.clip_sample
         self.w_x = net.W_x[0] if net.d == 1 else None      # x (n, 1) @ W_x is x · W_x[0]
         self.W_x, self.layers = net.W_x, list(zip(net.Ws[1:], net.bs[1:]))
@@ -189,6 +192,42 @@ class LiveSteps:
         z *= sd
         x0 += z
         return x0
+
+
+_live: dict[tuple, tuple[np.ndarray, LiveSteps, list[float]]] = {}
+
+
+def live_steps(net: ddpm.NumpyEpsNet, schedule: ddpm.Schedule, steps: int,
+               sampler: str) -> tuple[np.ndarray, LiveSteps, list[float]]:
+    """A live batch's timesteps, ``LiveSteps`` and noise level per step, built once per net,
+    schedule, steps and sampler (read-only; a class's batches land and drop all the time)."""
+    key = (id(net), id(schedule), steps, sampler)
+    held = _live.get(key)
+    if held is None or held[1].net is not net or held[1].schedule is not schedule:
+        timesteps = schedule.set_timesteps(steps)
+        live = LiveSteps(net, schedule, timesteps, sampler)
+        levels = [round(math.sqrt(1 - float(schedule.alphas_cumprod[int(t)])), 4)
+                  for t in timesteps]
+        if len(_live) > 1024:
+            _live.clear()
+        held = _live[key] = (timesteps, live, levels)
+    return held
+
+
+_models: list[tuple[dict, tuple[ddpm.Schedule, ddpm.NumpyEpsNet, float]]] = []
+
+
+def _live_models(models: dict) -> tuple[ddpm.Schedule, ddpm.NumpyEpsNet, float]:
+    """The schedule, the numpy ε-network and the mean-regression action of trained
+    ``models``, built once per models (read-only; a class opens 200 sockets at once)."""
+    for held, built in _models:
+        if held is models:
+            return built
+    built = (ddpm.Schedule(CFG.T), ddpm.NumpyEpsNet(models["eps_net"]),
+             float(NumpyMLP(models["mse"])(np.ones((1, 1)))[0, 0]))
+    _models.append((models, built))
+    del _models[:-4]
+    return built
 
 
 # ---- the sim --------------------------------------------------------------------------------
@@ -267,9 +306,7 @@ class DenoiseSim(Sim):
     def __init__(self, models: dict):
         super().__init__(models)
         self.cfg = CFG
-        self.schedule = ddpm.Schedule(CFG.T)
-        self.net = ddpm.NumpyEpsNet(models["eps_net"])
-        self.mean_action = float(NumpyMLP(models["mse"])(np.ones((1, 1)))[0, 0])
+        self.schedule, self.net, self.mean_action = _live_models(models)
 
     def scene(self) -> dict:
         lo, hi = modes(self.cfg)
@@ -294,10 +331,8 @@ class DenoiseSim(Sim):
         """A fresh batch of candidates at pure noise, with the current params."""
         self.batch += 1
         self.sampler = self.p["sampler"]
-        self.timesteps = self.schedule.set_timesteps(self.p["steps"])
-        self.live = LiveSteps(self.net, self.schedule, self.timesteps, self.sampler)
-        self.noise_levels = [round(math.sqrt(1 - float(self.schedule.alphas_cumprod[int(t)])), 4)
-                             for t in self.timesteps]
+        self.timesteps, self.live, self.noise_levels = live_steps(
+            self.net, self.schedule, self.p["steps"], self.sampler)
         self.x = self.rng.standard_normal((self.p["count"], 1))   # (count, 1) x_T
         self.k = 0               # reverse steps taken in this batch
         self.hold = 0
