@@ -1,7 +1,8 @@
 """Code labs (SPEC §4, §7): list and read labs, submit code, read graded results.
 
 Grading runs on the lab service's grading threads (fairly queued across clients), never on
-the event loop; the result is stored (committed) before the 201 goes out. The lab's reference
+the event loop; with the app's grader they hand the submission to the grading process
+(:mod:`server.labs.host`), where the hidden tests run; the result is stored (committed) before the 201 goes out. The lab's reference
 and hidden tests never leave the server: ``GET /api/labs/{id}`` shows only instructions and
 starter code. The grader, the lab service and the registry come in through ``Depends``
 (:func:`get_grader`, :func:`get_lab_service`, :func:`get_registry`), so tests can override them.
