@@ -76,6 +76,7 @@ class AnswerWriter:
         self.engine = engine
         self.queue: list[tuple[dict, asyncio.Future]] = []
         self._writing = False
+        self._task: asyncio.Future | None = None   # kept: the loop holds tasks only weakly
 
     async def store(self, row: dict) -> int:
         """Store one attempt; its number among this student's attempts at this quiz."""
@@ -83,7 +84,7 @@ class AnswerWriter:
         self.queue.append((row, fut))
         if not self._writing:
             self._writing = True
-            asyncio.ensure_future(self._drain())
+            self._task = asyncio.ensure_future(self._drain())
         return await fut
 
     async def _drain(self) -> None:
