@@ -111,6 +111,8 @@ def main(ctrl_fd: int, limits_json: str) -> None:
     limits["zygote_pid"] = os.getpid()
     threads = len(os.listdir("/proc/self/task"))  # (no file is visible once the root is empty)
     layers.open_host_files()
+    # to remove the empty root's directory at the end, also when it is no longer in view
+    tmp_fd = os.open(os.path.dirname(empty_root), os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     limits["shared_ns"] = layers.enter_shared_namespaces(empty_root, skip=limits.get("skip_layers") or ())
     ctrl = socket.socket(fileno=ctrl_fd)
 
@@ -149,7 +151,7 @@ def main(ctrl_fd: int, limits_json: str) -> None:
                     _fork(ctrl, FORK.unpack(data)[0], limits, empty_root, child, layers)
     finally:
         try:
-            os.rmdir(empty_root)
+            os.rmdir(os.path.basename(empty_root), dir_fd=tmp_fd)
         except OSError:
             pass
 
