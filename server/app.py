@@ -83,6 +83,15 @@ def _start_grader(app: FastAPI, settings: Settings) -> None:
     app.state.grader = grader
 
 
+async def _flush_progress_marks(app: FastAPI) -> None:
+    """Write the visits and run counts still waiting for their batch (at most a fraction of a
+    second of them) before the server stops."""
+    for name in ("visit_recorder", "run_recorder"):
+        recorder = getattr(app.state, name, None)
+        if recorder is not None:
+            await recorder.flush()
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
 
@@ -101,6 +110,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.train_on_startup:
             app.state.runtime.ensure_all()  # in the background: start-up never waits
         yield
+        await _flush_progress_marks(app)   # the last batch of visits and run counts
         shared.teardown(app)
         viser3d.stop(app)
         app.state.runtime.shutdown()

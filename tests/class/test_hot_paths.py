@@ -165,3 +165,19 @@ def test_a_failed_batch_of_visits_is_dropped_and_the_next_one_lands():
         r.add("s1", 1)                 # stored already: nothing to write
         assert r.pending() == []
     asyncio.run(run())
+
+
+def test_visits_still_waiting_for_their_batch_are_written_when_the_server_stops(app_factory):
+    """A visit is acknowledged before its batch is written; stopping the server writes the
+    batch, so a restart finds it."""
+    from fastapi.testclient import TestClient
+    app = app_factory()
+    with TestClient(app) as c:
+        r = c.post("/api/students", json={"name": "Lin"})
+        ada = r.json()
+        visit_recorder(app.state).every = 3600.0        # the batch would wait an hour
+        assert c.get("/api/chapters/4", headers={"Authorization": f"Bearer {ada['token']}"}
+                     ).status_code == 200
+        assert stored_visits(c, ada["id"]) == []
+    with TestClient(app_factory()) as c:
+        assert stored_visits(c, ada["id"]) == [4]
