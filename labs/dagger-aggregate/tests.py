@@ -7,6 +7,8 @@ lane-keeping task; the student's ``aggregate`` is called once per round and its 
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from server.labs.harness import Context, Suite, Verdict, Wrong, as_array, describe, fmt
@@ -49,10 +51,14 @@ def expert(obs: np.ndarray) -> np.ndarray:
     return (kappa - 1.5 * np.tanh((y + 1.5 * th) / 0.8))[..., None]
 
 
+def _terms(y, th, kappa) -> tuple:
+    """The policy's features: a cubic polynomial in (y, θ) plus the curvature (8 terms)."""
+    return (1.0, y, th, kappa, y ** 3, th ** 3, y * y * th, y * th * th)
+
+
 def features(obs: np.ndarray) -> np.ndarray:
-    """A cubic polynomial in (y, θ) plus the curvature, (..., 8)."""
-    y, th, kappa = obs[..., 0], obs[..., 1], obs[..., 2]
-    return np.stack([np.ones_like(y), y, th, kappa, y ** 3, th ** 3, y * y * th, y * th * th], -1)
+    """The features of every observation, (..., 8)."""
+    return np.stack(np.broadcast_arrays(*_terms(obs[..., 0], obs[..., 1], obs[..., 2])), -1)
 
 
 def fit(obs: np.ndarray, act: np.ndarray) -> np.ndarray:
@@ -62,25 +68,48 @@ def fit(obs: np.ndarray, act: np.ndarray) -> np.ndarray:
     return np.nan_to_num(W)
 
 
-def rollout(W: np.ndarray | None, roads: np.ndarray, slips: np.ndarray) -> np.ndarray:
-    """Drive each road (R, H) with policy W (None = the expert); visited observations (R, H, 3)."""
+def rollout(W: np.ndarray | None, roads: np.ndarray, slips: np.ndarray,
+            experts: np.ndarray | None = None) -> np.ndarray:
+    """Drive each road (R, H) with policy W (None = the expert; (8, 1) for every road, or (R, 8)
+    one per road, the rows where ``experts`` is True driven by the expert); visited observations
+    (R, H, 3)."""
     R, H = roads.shape
+    if W is not None:
+        W = np.broadcast_to(W[:, 0] if W.ndim == 2 and W.shape[1] == 1 else W, (R, 8))
     y, th = np.zeros(R), np.zeros(R)
     visited = np.zeros((R, H, 3))
+    visited[:, :, 2] = roads
     for t in range(H):
-        o = np.stack([y, th, roads[:, t]], -1)
-        visited[:, t] = o
-        u = expert(o)[:, 0] if W is None else (features(o) @ W)[:, 0]
-        u = np.clip(np.nan_to_num(u), -U_MAX, U_MAX) + slips[:, t]
-        th = np.clip(th + DT * (u - roads[:, t]), -TH_MAX, TH_MAX)
-        y = np.clip(y + DT * np.sin(th), -Y_EDGE, Y_EDGE)
+        visited[:, t, 0], visited[:, t, 1] = y, th
+        o = visited[:, t]
+        if W is None:
+            u = expert(o)[:, 0]
+        else:   # features(o) @ W, road by road
+            u = sum(w * f for w, f in zip(W.T, _terms(y, th, roads[:, t])))
+            if experts is not None:
+                u = np.where(experts, expert(o)[:, 0], u)
+            u = np.where(np.isnan(u), 0.0, u)          # as nan_to_num: NaN steers straight
+        u = np.minimum(np.maximum(u, -U_MAX), U_MAX) + slips[:, t]
+        th = np.minimum(np.maximum(th + DT * (u - roads[:, t]), -TH_MAX), TH_MAX)
+        y = np.minimum(np.maximum(y + DT * np.sin(th), -Y_EDGE), Y_EDGE)
     return visited
+
+
+def drifts(policies: list[np.ndarray | None], held_out: tuple[np.ndarray, np.ndarray]) -> list[float]:
+    """Mean |lateral offset| over the held-out roads of each policy (None = the expert), all
+    driven in one batch: policy i on every held-out road."""
+    roads, slips = held_out
+    P, R = len(policies), len(roads)
+    W = np.stack([np.zeros(8) if p is None else p[:, 0] for p in policies])
+    experts = np.repeat([p is None for p in policies], R)
+    visited = rollout(np.repeat(W, R, axis=0), np.tile(roads, (P, 1)), np.tile(slips, (P, 1)),
+                      experts)
+    return [float(d) for d in np.mean(np.abs(visited[..., 0]), axis=1).reshape(P, R).mean(axis=1)]
 
 
 def drift(W: np.ndarray | None, held_out: tuple[np.ndarray, np.ndarray]) -> float:
     """Mean |lateral offset| over the held-out roads."""
-    visited = rollout(W, *held_out)
-    return float(np.mean(np.abs(visited[..., 0])))
+    return drifts([W], held_out)[0]
 
 
 def _world(rng: np.random.Generator):
@@ -119,8 +148,7 @@ def run_dagger(call, ctx: Context) -> dict:
     D_obs, D_act, held_out = _world(ctx.rng("world"))
     rng = ctx.rng("rounds")
     W = fit(D_obs, D_act)
-    bc = drift(W, held_out)
-    run = {"bc_drift": bc, "expert_drift": drift(None, held_out), "drift": [bc],
+    run: dict[str, Any] = {"bc_drift": 0.0, "expert_drift": 0.0, "drift": [], "policies": [W],
            "sizes": [len(D_obs)], "expected_sizes": [len(D_obs)], "error": None}
     ctx.cache["dagger"] = run
     try:
@@ -129,6 +157,10 @@ def run_dagger(call, ctx: Context) -> dict:
         run["raised"] = e
         raise
     finally:
+        # the held-out drifts feed nothing back into the loop: every round's policy, and the
+        # expert, are driven over the held-out roads together once the rounds are over
+        *run["drift"], run["expert_drift"] = drifts(run["policies"] + [None], held_out)
+        run["bc_drift"] = run["drift"][0]
         ctx.outcome = {
             "kind": "dagger",
             "iterations": list(range(len(run["drift"]))),
@@ -166,7 +198,7 @@ def _dagger_rounds(call, run, D_obs, D_act, W, held_out, rng) -> None:
         W = fit(D_obs, D_act)
         run["sizes"].append(len(D_obs))
         run["expected_sizes"].append(expected)
-        run["drift"].append(drift(W, held_out))
+        run["policies"].append(W)
 
 
 # ---- structural tests -------------------------------------------------------------------
