@@ -17,10 +17,13 @@ walk off the platform, whatever the discriminator says.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from server.grader import StudentCodeError
-from server.labs.harness import Context, Suite, Verdict, Wrong, as_array, describe, fmt
+from server.labs.harness import (Context, Suite, Verdict, Wrong, as_array, describe, fmt,
+                                  prefetch)
 
 TITLE = "GAIL's discriminator and reward"
 CHAPTER = 6
@@ -55,8 +58,32 @@ def _d_case(ctx: Context):
     return ctx.inputs("discriminator", make)
 
 
+def _extreme_case(ctx: Context):
+    """Logits of ±big (beyond e^x's range) and ±mid, drawn for this submission: (z, w, b)."""
+    big, mid = ctx.inputs("extreme", lambda rng: (float(rng.uniform(700, 900)),
+                                                  float(rng.uniform(38, 45))))
+    return np.array([[big, 0.0], [-big, 0.0], [mid, 0.0], [-mid, 0.0]]), np.array([1.0, 0.0]), 0.0
+
+
+#: the scores at which the reward must be finite
+D_ENDS = np.array([0.0, 1.0])
+
+
+def _announce(call, ctx: Context) -> None:
+    """Once per submission: the value tests' calls, whose inputs are all drawn before any
+    answer comes back, announced in the order the tests make them."""
+    if ctx.cache.get("announced"):
+        return
+    ctx.cache["announced"] = True
+    d_case = _d_case(ctx)
+    prefetch(call, ("discriminator", *d_case), ("discriminator", *d_case),
+             ("discriminator", *_extreme_case(ctx)), ("reward", _d_mid(ctx)),
+             ("reward", D_ENDS), ("reward", _d_monotone(ctx)))
+
+
 @suite.test("discriminator: one score per sample, shape (N,)", 1)
 def d_shape(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     Z, W, B = _d_case(ctx)
     got = _scores(call, Z, W, B)
     n = len(Z)
@@ -71,6 +98,7 @@ def d_shape(call, ctx: Context) -> Verdict:
 
 @suite.test("discriminator: the logistic of z·w + b", 2)
 def d_values(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     Z, W, B = _d_case(ctx)
     got = _scores(call, Z, W, B).reshape(-1)
     want = ctx.ref.discriminator(Z, W, B)
@@ -97,10 +125,8 @@ def d_values(call, ctx: Context) -> Verdict:
 
 @suite.test("discriminator: still a probability for very confident inputs", 1)
 def d_extreme(call, ctx: Context) -> Verdict:
-    big, mid = ctx.inputs("extreme", lambda rng: (float(rng.uniform(700, 900)),
-                                                  float(rng.uniform(38, 45))))
-    z = np.array([[big, 0.0], [-big, 0.0], [mid, 0.0], [-mid, 0.0]])
-    w, b = np.array([1.0, 0.0]), 0.0
+    _announce(call, ctx)
+    z, w, b = _extreme_case(ctx)
     got = _scores(call, z, w, b).reshape(-1)
     want = ctx.ref.discriminator(z, w, b)
     if _close(got, want):
@@ -132,6 +158,7 @@ def _rewards(call, D) -> np.ndarray:
 
 @suite.test("reward: equals −log(1 − D)", 2)
 def r_values(call, ctx: Context) -> Verdict:
+    _announce(call, ctx)
     D_MID = _d_mid(ctx)
     got = _rewards(call, D_MID)
     want = ctx.ref.reward(D_MID)
@@ -161,7 +188,8 @@ def r_values(call, ctx: Context) -> Verdict:
 
 @suite.test("reward: finite at D = 0 and at D = 1", 2)
 def r_finite(call, ctx: Context) -> Verdict:
-    D = np.array([0.0, 1.0])
+    _announce(call, ctx)
+    D = D_ENDS.copy()
     with np.errstate(all="ignore"):
         got = _rewards(call, D)
     r0, r1 = float(got[0]), float(got[1])
@@ -189,9 +217,15 @@ def r_finite(call, ctx: Context) -> Verdict:
     raise Wrong("; ".join(p[0].upper() + p[1:] for p in problems) + ".", score=score)
 
 
+def _d_monotone(ctx: Context) -> np.ndarray:
+    """Twelve sorted scores in [0, 0.99], drawn for this submission."""
+    return ctx.inputs("monotone", lambda rng: np.sort(rng.uniform(0.0, 0.99, 12)))
+
+
 @suite.test("reward: grows as D grows", 1)
 def r_monotone(call, ctx: Context) -> Verdict:
-    D = ctx.inputs("monotone", lambda rng: np.sort(rng.uniform(0.0, 0.99, 12)))
+    _announce(call, ctx)
+    D = _d_monotone(ctx)
     with np.errstate(all="ignore"):
         got = _rewards(call, D)
     if np.all(np.isfinite(got)) and np.all(np.diff(got) > 0):
@@ -220,6 +254,7 @@ POLICY_NOISE = 0.1
 START = (0.0, 0.3)     # the policy's (k, c): drifts right, off the platform
 ROUNDS = 25
 D_STEPS, D_RIDGE, D_MAX_STEP = 6, 1e-2, 5.0
+D_CONVERGED = 1e-12      # a Newton step this short ends the discriminator's training early
 PG_LR, PG_MAX_STEP = 0.04, 0.15
 #: the policy must end within this fraction of its starting distance to the expert's (k, c)
 CLOSE_FRACTION = 0.5
@@ -237,27 +272,28 @@ def features(x: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 def episodes(rng: np.random.Generator, n: int, k: float, c: float, noise: float):
-    """n episodes at once; returns the visited (x, a) pairs, flat, and each episode's length."""
+    """n episodes at once; returns the visited (x, a) pairs, flat, episode by episode in time
+    order, and each episode's length."""
     x = rng.uniform(-0.2, 0.2, n)
     alive = np.ones(n, bool)
-    xs, as_, who = [], [], []
-    for _ in range(HORIZON):
+    xs, as_, seen = np.empty((HORIZON, n)), np.empty((HORIZON, n)), np.zeros((HORIZON, n), bool)
+    steps = HORIZON
+    for t in range(HORIZON):
         a = k * x + c + rng.normal(0.0, noise, n)
-        idx = np.flatnonzero(alive)
-        xs.append(x[idx]), as_.append(a[idx]), who.append(idx)
+        xs[t], as_[t], seen[t] = x, a, alive
         x = x + a
         alive &= np.abs(x) <= 1.0
         if not alive.any():
+            steps = t + 1
             break
-    who = np.concatenate(who)
-    order = np.argsort(who, kind="stable")  # episode by episode, in time order
-    return (np.concatenate(xs)[order], np.concatenate(as_)[order],
-            np.bincount(who, minlength=n))
+    seen = seen[:steps].T                   # (episode, step): row-major is episode by episode
+    return xs[:steps].T[seen], as_[:steps].T[seen], seen.sum(axis=1)
 
 
 def _train_d(theta, ze, zp):
     """Logistic regression, expert = 1 and policy = 0 (the parent's D): a few damped Newton
-    steps from the previous round's weights, with a small ridge so it stays finite."""
+    steps from the previous round's weights (fewer once they converge), with a small ridge so
+    it stays finite."""
     X = np.hstack([np.vstack([ze, zp]), np.ones((len(ze) + len(zp), 1))])
     y = np.r_[np.ones(len(ze)), np.zeros(len(zp))]
     ridge = D_RIDGE * np.diag([1.0] * (X.shape[1] - 1) + [0.0])
@@ -268,6 +304,8 @@ def _train_d(theta, ze, zp):
         step = np.linalg.solve(hess, grad)
         norm = float(np.linalg.norm(step))
         theta = theta - (step * D_MAX_STEP / norm if norm > D_MAX_STEP else step)
+        if norm < D_CONVERGED:   # Newton has converged: a further step changes nothing
+            break
     return theta
 
 
@@ -292,7 +330,7 @@ def play(call, ctx: Context) -> dict:
     theta = np.zeros(expert_z.shape[1] + 1)
     hist = {"accuracy": [], "reward": [], "steps": [],
             "distance": [float(np.hypot(k - EXPERT_GAIN, c))]}
-    game = {"hist": hist, "problem": None, "start": hist["distance"][0]}
+    game: dict[str, Any] = {"hist": hist, "problem": None, "start": hist["distance"][0]}
     ctx.cache["game"] = game
     for _r in range(ROUNDS):
         xp, ap, lengths = episodes(rng, EPISODES, k, c, POLICY_NOISE)
