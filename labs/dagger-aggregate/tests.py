@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from server.labs.harness import Context, Suite, Verdict, Wrong, as_array, describe, fmt
+from server.labs.harness import (Context, Suite, Verdict, Wrong, as_array, describe, fmt,
+                                  prefetch)
 
 TITLE = "DAgger's aggregation step"
 CHAPTER = 2
@@ -220,9 +221,18 @@ def _found(rows: np.ndarray, wanted: np.ndarray) -> int:
     return sum(bool(np.any(np.all(np.isclose(rows, w, atol=1e-9), axis=1))) for w in wanted)
 
 
+def _exact_case(ctx: Context):
+    """3-D observations and 2-D actions with many significant digits, non-integer."""
+    return ctx.inputs("exact", lambda rng: tuple(
+        c * 1e3 + 1 / 3 for c in _small_case(rng, 3, 2, obs_dim=3, act_dim=2)))
+
+
 def _aggregate_small(call, ctx: Context):
     if "small" not in ctx.cache:
         case = _small_case(ctx.rng("small"), 4, 3)
+        if not ctx.cache.get("announced"):   # once: the exact-values test's call travels with it
+            ctx.cache["announced"] = True
+            prefetch(call, ("aggregate", *case), ("aggregate", *_exact_case(ctx)))
         out = call("aggregate", *case)
         ctx.cache["small"] = (case, out)
     return ctx.cache["small"]
@@ -295,8 +305,7 @@ def in_order(call, ctx: Context) -> Verdict:
 
 @suite.test("values come back unchanged", 1)
 def exact_values(call, ctx: Context) -> Verdict:
-    case = _small_case(ctx.rng("exact"), 3, 2, obs_dim=3, act_dim=2)
-    case = tuple(c * 1e3 + 1 / 3 for c in case)   # many significant digits, non-integer
+    case = _exact_case(ctx)
     obs, act = check_dataset(call("aggregate", *case), None, 3, 2)
     want_obs, want_act = ctx.ref.aggregate(*case)
     if obs.shape[1:] == want_obs.shape[1:] and act.shape[1:] == want_act.shape[1:] \
