@@ -31,9 +31,9 @@ import sys
 import threading
 import time
 from concurrent.futures import Future, TimeoutError as FutureTimeout
-from pathlib import Path
 from typing import Any
 
+from server.childproc import PACKAGE_ROOT, child_env
 from server.grader import Limits, SandboxUnavailable
 from server.labs.hostlink import pack, read_messages
 from server.labs.models import LabResult
@@ -54,22 +54,12 @@ REPLY_TIMEOUT = 60.0
 RESTART_WAIT = 30.0
 #: longest pause between attempts to start a grading process that keeps failing
 MAX_BACKOFF = 30.0
-#: the environment variables the grading process keeps (nothing secret)
-KEPT_ENV = ("PATH", "LANG", "LC_ALL", "LC_CTYPE", "TMPDIR", "HOME")
-#: the directory that holds the ``server`` package (the grading process imports it from there)
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
 class HostLost(Exception):
     """The grading process ended (or stopped answering) before it answered."""
 
 
-def child_env() -> dict[str, str]:
-    env = {k: os.environ[k] for k in KEPT_ENV if k in os.environ}
-    path = os.environ.get("PYTHONPATH")
-    env["PYTHONPATH"] = os.pathsep.join([str(PACKAGE_ROOT), *([path] if path else [])])
-    env.update({v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")})
-    return env
 
 
 class _Process:

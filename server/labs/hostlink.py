@@ -13,14 +13,10 @@ info; sent again whenever they change), ``done`` (``id``, ``result``: the LabRes
 """
 from __future__ import annotations
 
-import socket
-import struct
-from collections.abc import Iterator
 from typing import Any
 
-import msgspec
+from server.childproc import Pipe
 
-HEADER = struct.Struct(">I")
 #: the largest message either side accepts (code is at most 64 KiB, a result a few KiB)
 MAX_MESSAGE = 16 * 1024 * 1024
 
@@ -31,41 +27,6 @@ def _plain(obj: Any) -> Any:
     return str(obj)
 
 
-_encoder = msgspec.msgpack.Encoder(enc_hook=_plain)
-_decoder = msgspec.msgpack.Decoder()
-
-
-def pack(msg: dict) -> bytes:
-    body = _encoder.encode(msg)
-    return HEADER.pack(len(body)) + body
-
-
-def _read_exactly(sock: socket.socket, n: int) -> bytes | None:
-    buf = bytearray()
-    while len(buf) < n:
-        chunk = sock.recv(min(n - len(buf), 1 << 20))
-        if not chunk:
-            return None
-        buf += chunk
-    return bytes(buf)
-
-
-def read_messages(sock: socket.socket) -> Iterator[dict]:
-    """Messages from a blocking socket until it closes, fails or sends something that is not
-    a message (then the iterator just stops)."""
-    while True:
-        try:
-            head = _read_exactly(sock, HEADER.size)
-            if head is None:
-                return
-            (size,) = HEADER.unpack(head)
-            if size > MAX_MESSAGE:
-                return
-            body = _read_exactly(sock, size)
-            if body is None:
-                return
-            msg = _decoder.decode(body)
-        except (OSError, msgspec.DecodeError):
-            return
-        if isinstance(msg, dict):
-            yield msg
+_pipe = Pipe(MAX_MESSAGE, _plain)
+pack = _pipe.pack
+read_messages = _pipe.read_messages

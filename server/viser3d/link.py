@@ -11,20 +11,14 @@ Scene process → app: ``ready`` (its Viser port and host), ``stats``.
 """
 from __future__ import annotations
 
-import socket
-import struct
-from collections.abc import Iterator
 from typing import Any
 
-import msgspec
+from ..childproc import LinkClosed, Pipe
 
-HEADER = struct.Struct(">I")
+__all__ = ["LinkClosed", "MAX_MESSAGE", "pack", "read_messages"]
+
 #: the largest message either side accepts (a bench scene is a few tens of kB)
 MAX_MESSAGE = 32 * 1024 * 1024
-
-
-class LinkClosed(EOFError):
-    """The other side closed the pipe (or sent something that is not a message)."""
 
 
 def _plain(obj: Any) -> Any:
@@ -33,36 +27,6 @@ def _plain(obj: Any) -> Any:
     raise TypeError(f"cannot send a {type(obj).__name__} to the 3-D scene process")
 
 
-_encoder = msgspec.msgpack.Encoder(enc_hook=_plain)
-_decoder = msgspec.msgpack.Decoder()
-
-
-def pack(msg: dict) -> bytes:
-    """One message, ready to write (several may be joined and written at once)."""
-    body = _encoder.encode(msg)
-    return HEADER.pack(len(body)) + body
-
-
-def _read_exactly(sock: socket.socket, n: int) -> bytes:
-    buf = bytearray()
-    while len(buf) < n:
-        chunk = sock.recv(min(n - len(buf), 1 << 20))
-        if not chunk:
-            raise LinkClosed("the other side closed the pipe")
-        buf += chunk
-    return bytes(buf)
-
-
-def read_messages(sock: socket.socket) -> Iterator[dict]:
-    """Messages from a blocking socket until it closes (then ``LinkClosed`` ends the loop
-    quietly: the iterator just stops)."""
-    while True:
-        try:
-            (size,) = HEADER.unpack(_read_exactly(sock, HEADER.size))
-            if size > MAX_MESSAGE:
-                raise LinkClosed(f"a message of {size} bytes is over the limit")
-            msg = _decoder.decode(_read_exactly(sock, size))
-        except (LinkClosed, OSError, msgspec.DecodeError):
-            return
-        if isinstance(msg, dict):
-            yield msg
+_pipe = Pipe(MAX_MESSAGE, _plain)
+pack = _pipe.pack
+read_messages = _pipe.read_messages

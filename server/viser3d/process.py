@@ -13,8 +13,8 @@ import socket
 import subprocess
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
+from ..childproc import PACKAGE_ROOT, child_env
 from .link import pack, read_messages
 
 #: how much lower the scene process runs than the app: the 2-D streams come first
@@ -23,18 +23,8 @@ NICE = 10
 START_TIMEOUT = 60.0
 #: seconds a write to a scene process that reads nothing may block before it is stopped
 SEND_TIMEOUT = 20.0
-#: the environment variables the scene process keeps (nothing secret)
-KEPT_ENV = ("PATH", "LANG", "LC_ALL", "LC_CTYPE", "TMPDIR", "HOME")
-#: the directory that holds the ``server`` package (the scene process imports it from there)
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
-def child_env() -> dict[str, str]:
-    env = {k: os.environ[k] for k in KEPT_ENV if k in os.environ}
-    path = os.environ.get("PYTHONPATH")
-    env["PYTHONPATH"] = os.pathsep.join([str(PACKAGE_ROOT), *([path] if path else [])])
-    env.update({v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")})
-    return env
 
 
 @dataclass
