@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import socket
 import struct
+import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,25 @@ def child_env() -> dict[str, str]:
     env["PYTHONPATH"] = os.pathsep.join([str(PACKAGE_ROOT), *([path] if path else [])])
     env.update({v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")})
     return env
+
+
+class Spawned:
+    """A running helper process: its ``Popen`` and the pipe's two views (``writer``: timed
+    writes; ``reader``: blocking reads)."""
+    popen: subprocess.Popen
+    writer: socket.socket
+    reader: socket.socket
+
+    def kill(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.kill()
+
+    def close(self) -> None:
+        for sock in (self.writer, self.reader):
+            try:
+                sock.close()
+            except OSError:
+                pass
 
 
 class LinkClosed(EOFError):

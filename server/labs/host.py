@@ -33,7 +33,7 @@ import time
 from concurrent.futures import Future, TimeoutError as FutureTimeout
 from typing import Any
 
-from server.childproc import PACKAGE_ROOT, child_env
+from server.childproc import PACKAGE_ROOT, Spawned, child_env
 from server.grader import Limits, SandboxUnavailable
 from server.labs.hostlink import pack, read_messages
 from server.labs.models import LabResult
@@ -62,7 +62,7 @@ class HostLost(Exception):
 
 
 
-class _Process:
+class _Process(Spawned):
     """One running grading process: its ``Popen``, the pipe's two views (timed writes on one,
     blocking reads on the other) and the answers awaited, by job id."""
 
@@ -102,17 +102,6 @@ class _Process:
             pending, self.pending = self.pending, {}
         for future in pending.values():
             future.set_exception(HostLost("the grading process ended before it answered"))
-
-    def kill(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.kill()
-
-    def close(self) -> None:
-        for sock in (self.writer, self.reader):
-            try:
-                sock.close()
-            except OSError:
-                pass
 
     def stop(self) -> None:
         """Ask it to stop, close the pipe, wait (kill after 10 s)."""

@@ -14,7 +14,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 
-from ..childproc import PACKAGE_ROOT, child_env
+from ..childproc import PACKAGE_ROOT, Spawned, child_env
 from .link import pack, read_messages
 
 #: how much lower the scene process runs than the app: the 2-D streams come first
@@ -25,10 +25,8 @@ START_TIMEOUT = 60.0
 SEND_TIMEOUT = 20.0
 
 
-
-
 @dataclass
-class SceneProcess:
+class SceneProcess(Spawned):
     """A running scene process: its ``Popen``, the pipe's two views and Viser's port."""
     popen: subprocess.Popen
     writer: socket.socket
@@ -51,17 +49,6 @@ class SceneProcess:
         except subprocess.TimeoutExpired:
             self.kill()
             return self.popen.wait(timeout)
-
-    def kill(self) -> None:
-        if self.popen.poll() is None:
-            self.popen.kill()
-
-    def close(self) -> None:
-        for sock in (self.writer, self.reader):
-            try:
-                sock.close()
-            except OSError:
-                pass
 
     def stop(self) -> None:
         """Ask it to stop, close the pipe, and wait (kill after 5 s): its port is free after."""

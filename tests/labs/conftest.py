@@ -16,6 +16,22 @@ def source(lab_id: str, name: str) -> str:
     return (LABS / lab_id / name).read_text()
 
 
+def slow_reference() -> str:
+    """``mean-vs-mode``'s reference, right, but every call first sleeps 0.25 s: a grade that
+    is certainly mid-run when a fault comes."""
+    return source("mean-vs-mode", "reference.py") + """
+import time as _time
+
+def _slowly(fn):
+    def wrapped(*args):
+        _time.sleep(0.25)
+        return fn(*args)
+    return wrapped
+
+mean_action, miss_distance = _slowly(mean_action), _slowly(miss_distance)
+"""
+
+
 @pytest.fixture(scope="session")
 def labs():
     from server.labs.registry import Registry

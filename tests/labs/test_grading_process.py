@@ -12,21 +12,10 @@ import time
 import pytest
 
 from server.grader import SandboxUnavailable
-from tests.labs.conftest import source
+from tests.labs.conftest import slow_reference, source
 
 REF = source("mean-vs-mode", "reference.py")
-# right, but every call first sleeps: a grade that is certainly mid-run when the fault comes
-SLOW = REF + """
-import time as _time
-
-def _slowly(fn):
-    def wrapped(*args):
-        _time.sleep(0.25)
-        return fn(*args)
-    return wrapped
-
-mean_action, miss_distance = _slowly(mean_action), _slowly(miss_distance)
-"""
+SLOW = slow_reference()
 
 
 def parent_of(pid: int) -> int:
