@@ -31,7 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from tests.bench.bench_grading import free_port  # noqa: E402
+from tests.bench.bench_grading import free_port, wait_until_grading  # noqa: E402
 
 ATTACK = {
     "counted": '''
@@ -92,20 +92,9 @@ def serve(port: int, data_dir: str) -> None:
 
 
 def start_server(data_dir: str):
-    import httpx
     port = free_port()
     proc = subprocess.Popen([sys.executable, __file__, "--serve", str(port), data_dir], cwd=ROOT)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        try:
-            if httpx.get(f"{base}/healthz", timeout=2).json()["grader"].get("available"):
-                return proc, base
-        except (httpx.HTTPError, ValueError, KeyError):
-            pass
-        time.sleep(0.3)
-    proc.kill()
-    raise SystemExit("server did not start")
+    return proc, wait_until_grading(proc, f"http://127.0.0.1:{port}")
 
 
 def pct(xs: list[float], q: float) -> float:

@@ -159,16 +159,22 @@ def start_server(runner: str, data_dir: str) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen([sys.executable, __file__, "--serve", str(port), data_dir, runner],
                             cwd=ROOT)
     base = f"http://127.0.0.1:{port}"
+    return proc, wait_until_grading(proc, base, sandbox=runner == "sandbox")
+
+
+def wait_until_grading(proc: subprocess.Popen, base: str, sandbox: bool = True) -> str:
+    """Wait (≤ 120 s) until the server at ``base`` answers ``/healthz`` with its sandbox
+    available (any answer, without ``sandbox``); kill ``proc`` and exit if it never does."""
     import httpx
     deadline = time.time() + 120
     while time.time() < deadline:
         try:
             health = httpx.get(f"{base}/healthz", timeout=2).json()
-            if runner != "sandbox" or health["grader"].get("available"):
-                return proc, base
+            if not sandbox or health["grader"].get("available"):
+                return base
             if health["grader"].get("reason") not in (None, "not started"):
                 raise SystemExit(f"grader unavailable: {health['grader']['reason']}")
-        except (httpx.HTTPError, ValueError):
+        except (httpx.HTTPError, ValueError, KeyError):
             pass
         time.sleep(0.2)
     proc.kill()

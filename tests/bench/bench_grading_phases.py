@@ -262,23 +262,11 @@ def serve_variant(port: int, data_dir: str, variant: str) -> None:
 def start_variant(data_dir: str, variant: str):
     import subprocess
 
-    import httpx
-
-    from bench_grading import free_port
+    from bench_grading import free_port, wait_until_grading
     port = free_port()
     proc = subprocess.Popen([sys.executable, __file__, "--serve-variant", str(port), data_dir,
                              variant], cwd=ROOT)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        try:
-            if httpx.get(f"{base}/healthz", timeout=2).json()["grader"].get("available"):
-                return proc, base
-        except (httpx.HTTPError, ValueError):
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    sys.exit("the server did not start")
+    return proc, wait_until_grading(proc, f"http://127.0.0.1:{port}")
 
 
 def compare_http(lab_id: str, clients: int, per_client: int, rate: float) -> dict:
