@@ -404,7 +404,7 @@ class Grader:
         return dict(self._zygote.info) if self._zygote is not None else {}
 
     def session(self, code: str) -> Session:
-        self._restart_if_zygote_died()
+        self.restart_if_dead()
         if not self.available:
             raise SandboxUnavailable(self.status()["reason"] or "the grader is not available")
         return Session(self, code)
@@ -416,7 +416,7 @@ class Grader:
             raise SandboxUnavailable("the grader is not started")
         return Session(self, code, vet=False)
 
-    def _restart_if_zygote_died(self) -> None:
+    def restart_if_dead(self) -> None:
         """A dead zygote (killed by an operator, OOM, ...) is replaced, at most once a second."""
         zygote = self._zygote
         if not self._available or zygote is None or zygote.alive():

@@ -76,7 +76,7 @@ class Host:
                 log.warning("the app process %d is gone: the grading process ends", parent)
                 self.stop_reading()
                 return
-            self.grader._restart_if_zygote_died()
+            self.grader.restart_if_dead()
             self.tell_status()
 
     def stop_reading(self) -> None:

@@ -60,7 +60,7 @@ log = logging.getLogger(__name__)
 def _sandbox_back(runner: object, wait: float = 3.0) -> bool:
     """Whether the runner's sandbox is (again) available: a dead zygote is replaced by the
     grader at most once a second, so this waits up to ``wait`` seconds for that."""
-    restart = getattr(runner, "_restart_if_zygote_died", None)
+    restart = getattr(runner, "restart_if_dead", None)
     deadline = time.monotonic() + wait
     while True:
         if callable(restart):
