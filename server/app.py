@@ -18,6 +18,7 @@ from sims.cache import ModelCache
 
 from . import viser3d
 from .db import Database
+from .heap import freeze_long_lived
 from .labs.store import storage_problem
 from .queue import shared
 from .routers import apidocs, chapters, health, instructor, labs, pages, quizzes, students
@@ -109,6 +110,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         shared.setup(app, settings)   # PostgreSQL: limits, tokens, live panel, queue (SPEC §11)
         if settings.train_on_startup:
             app.state.runtime.ensure_all()  # in the background: start-up never waits
+        if settings.freeze_heap:   # imports and the app: out of the collector's walk
+            freeze_long_lived()
         yield
         await _flush_progress_marks(app)   # the last batch of visits and run counts
         shared.teardown(app)
@@ -123,7 +126,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "/ws/sims/{id}) and sandboxed code labs.")
     app.state.settings = settings
     app.state.db = Database(settings.db_url)
-    app.state.runtime = SimRuntime(ModelCache(settings.models_path), sims.all_sims())
+    app.state.runtime = SimRuntime(ModelCache(settings.models_path), sims.all_sims(),
+                                   freeze_heap=settings.freeze_heap)
     app.state.live_sessions = {}
     app.state.grader = None
     app.state.instructor_token = settings.instructor_token

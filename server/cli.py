@@ -72,7 +72,7 @@ def _serve(args: argparse.Namespace) -> int:
                         viser=not args.no_viser, dev_grader=args.dev_grader,
                         train_on_startup=not args.no_train, grading=args.grading,
                         database_url=_database_url(args.database_url), node=args.node,
-                        forwarded_allow_ips=args.forwarded_allow_ips or None)
+                        forwarded_allow_ips=args.forwarded_allow_ips or None, freeze_heap=True)
     print(f"Lecture at http://{args.host}:{args.port}/  (API docs at /docs)", flush=True)
     _raise_open_files()
     for name in ("uvicorn.access", "uvicorn.error"):

@@ -16,6 +16,7 @@ from sims.base import Sim
 from sims.cache import ModelCache
 
 from .first_messages import manifest_with
+from .heap import freeze_long_lived
 
 log = logging.getLogger("lecture.runtime")
 
@@ -25,9 +26,10 @@ ObserverFactory = Callable[[Any], Any]
 
 
 class SimRuntime:
-    def __init__(self, cache: ModelCache, sims: dict[str, type[Sim]]):
+    def __init__(self, cache: ModelCache, sims: dict[str, type[Sim]], freeze_heap: bool = False):
         self.cache = cache
         self.sims = sims
+        self.freeze_heap = freeze_heap   # loaded models out of the collector's walk
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="train")
         self._futures: dict[str, Future] = {}
         self._progress: dict[str, tuple[str, int, int]] = {}
@@ -102,7 +104,10 @@ class SimRuntime:
         try:
             if not self.cache.is_cached(cls):
                 log.info("training models for %s", sim_id)
-            return self.cache.load_or_train(cls, progress)
+            models = self.cache.load_or_train(cls, progress)
+            if self.freeze_heap:   # the loaded models live as long as the process
+                freeze_long_lived()
+            return models
         except Exception:
             log.exception("training %s failed", sim_id)
             raise

@@ -50,6 +50,9 @@ class Settings(BaseModel):
     """trained-model cache; default <data_dir>/models"""
     start_grader: bool = True
     """start the sandbox zygote at start-up"""
+    freeze_heap: bool = False
+    """take start-up's objects and each loaded model out of the garbage collector's walk
+    (``server.heap``); ``lecture serve`` turns it on — off where many apps share one process"""
 
     @property
     def models_path(self) -> Path:

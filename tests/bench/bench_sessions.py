@@ -260,7 +260,7 @@ def main() -> None:
         app_code = ("import sys, uvicorn; from pathlib import Path; from server.app import create_app; "
                     "from server.settings import Settings; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
-                    "train_on_startup=True, start_grader=False)); "
+                    "train_on_startup=True, start_grader=False, freeze_heap=True)); "
                     "from server.cli import WEBSOCKET_OPTIONS; "
                     f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
                     "**WEBSOCKET_OPTIONS)")

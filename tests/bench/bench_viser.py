@@ -283,7 +283,7 @@ def main() -> None:
         app_code = ("import uvicorn; from pathlib import Path; from server.app import create_app; "
                     "from server.settings import Settings; from server.cli import WEBSOCKET_OPTIONS; "
                     f"app = create_app(Settings(data_dir=Path({tmp!r}), models_dir=Path({models!r}), "
-                    "train_on_startup=True, start_grader=False, viser=True)); "
+                    "train_on_startup=True, start_grader=False, viser=True, freeze_heap=True)); "
                     f"uvicorn.run(app, host='127.0.0.1', port={port}, log_level='warning', "
                     "**WEBSOCKET_OPTIONS)")
         if args.profile:   # uvicorn re-raises SIGTERM after its shutdown: the stats are written then
