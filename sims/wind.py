@@ -157,28 +157,36 @@ class LiveWorld:
     """``World`` for the live episode's few robots, in Python floats: the same draws, the same
     arithmetic in the same order, so it follows ``World`` exactly (the contract suite checks
     it) at a fraction of the cost — a live step must fit 200 sessions at 30 fps on one core.
-    Positions and velocities are floats and ``obs`` holds each robot's latest senses; only the
-    first robot (the student's) keeps a history, in a ring buffer written twice so that the
-    last K entries are always one contiguous numpy view (``history``, what the student reads).
+    Every robot meets the same gusts and sensor noise (``noise``: one episode's draws, one
+    row). Positions and velocities are floats and ``obs`` holds each robot's latest senses;
+    only the first robot (the student's) keeps a history, in a ring buffer written twice so
+    that the last K entries are always one contiguous numpy view (``history``, what the
+    student reads). The calm pre-roll is the same for every robot (same noise, the same
+    wind-free expert), so it is stepped once, for one robot, and copied.
     """
 
-    def __init__(self, noise: dict[str, np.ndarray], cfg: WindConfig):
+    def __init__(self, noise: dict[str, np.ndarray], cfg: WindConfig, robots: int = 2):
         self.cfg = cfg
-        self.gusts = noise["gust"].tolist()
-        self.sensor = noise["sensor"].tolist()
-        n = len(self.gusts)
-        self.x, self.v = [0.0] * n, [0.0] * n
-        self.k = 0
-        self.obs = self._sense()
-        K = cfg.history
-        self._ring = np.zeros((1, 2 * K, 3))
-        self._ring[0, :, :2] = self.obs[0]
+        self.gusts = noise["gust"][0].tolist()
+        self.sensor = noise["sensor"][0].ravel().tolist()   # step k: x noise 2k, v noise 2k+1
+        K, g, e = cfg.history, self.gusts, self.sensor
+        sx, sv, dt, u_max = cfg.sensor_x, cfg.sensor_v, cfg.dt, cfg.u_max
+        k0, k1 = lqr_gain_floats(cfg)
+        x = v = 0.0
+        xo, vo = x + sx * e[0], v + sv * e[1]
+        rows: list[float] = []
+        for k in range(K):              # World's pre-roll: the wind-free expert in calm air
+            u = min(max(-0.0 - k0 * xo - k1 * vo, -u_max), u_max)
+            v = v + dt * (u + 0.0 + g[k])
+            x = x + dt * v
+            xo, vo = x + sx * e[2 * k + 2], v + sv * e[2 * k + 3]
+            rows += (xo, vo, u)
+        self.k = K
+        self.x, self.v = [x] * robots, [v] * robots
+        self.obs = [[xo, vo] for _ in range(robots)]
+        self._flat = np.array(rows + rows)  # one index per number: (xo, vo, u) per slot
+        self._ring = self._flat.reshape(1, 2 * K, 3)
         self._head = 0                  # the window is _ring[:, head:head + K]
-        gain = lqr_gain(cfg)
-        k0, k1 = float(gain[0]), float(gain[1])
-        for _ in range(K):
-            self.step([expert_scalar(xo, vo, 0.0, k0, k1, cfg.u_max) for xo, vo in self.obs],
-                      [0.0] * n)
 
     @property
     def t(self) -> int:
@@ -189,25 +197,34 @@ class LiveWorld:
         """(1, K, 3) the first robot's last K (sensed x, sensed v, action), oldest first."""
         return self._ring[:, self._head:self._head + self.cfg.history]
 
-    def _sense(self) -> list[list[float]]:
-        sx, sv, k = self.cfg.sensor_x, self.cfg.sensor_v, self.k
-        return [[x + sx * s[k][0], v + sv * s[k][1]]
-                for x, v, s in zip(self.x, self.v, self.sensor)]
-
     def step(self, u: list[float], wind: list[float]) -> None:
         cfg, k = self.cfg, self.k
-        dt, u_max = cfg.dt, cfg.u_max
-        u = [min(max(a, -u_max), u_max) for a in u]
+        dt, u_max, sx, sv = cfg.dt, cfg.u_max, cfg.sensor_x, cfg.sensor_v
+        g = self.gusts[k]
+        ex, ev = self.sensor[2 * k + 2], self.sensor[2 * k + 3]
+        self.k = k + 1
+        xs, vs, obs = self.x, self.v, []
         for j in range(len(u)):
-            v = self.v[j] + dt * (u[j] + wind[j] + self.gusts[j][k])
-            self.x[j], self.v[j] = self.x[j] + dt * v, v
-        self.k += 1
-        self.obs = self._sense()
-        ring, h, K = self._ring, self._head, cfg.history
-        xo, vo = self.obs[0]
-        for i in (h, h + K):            # the oldest slot and its mirror become the newest
-            ring[0, i, 0], ring[0, i, 1], ring[0, i, 2] = xo, vo, u[0]
+            a = min(max(u[j], -u_max), u_max)
+            if j == 0:
+                u0 = a
+            v = vs[j] + dt * (a + wind[j] + g)
+            x = xs[j] + dt * v
+            xs[j], vs[j] = x, v
+            obs.append([x + sx * ex, v + sv * ev])
+        self.obs = obs
+        flat, h, K = self._flat, self._head, cfg.history
+        xo, vo = obs[0]
+        for i in (3 * h, 3 * (h + K)):  # the oldest slot and its mirror become the newest
+            flat[i], flat[i + 1], flat[i + 2] = xo, vo, u0
         self._head = (h + 1) % K
+
+
+@lru_cache(maxsize=8)
+def lqr_gain_floats(cfg: WindConfig) -> tuple[float, float]:
+    """``lqr_gain`` as two Python floats (what the live episode computes with)."""
+    k0, k1 = lqr_gain(cfg)
+    return float(k0), float(k1)
 
 
 def expert_scalar(x: float, v: float, w: float, k0: float, k1: float, u_max: float) -> float:
@@ -233,9 +250,15 @@ class Teacher:
         self.gain = np.asarray(gain, dtype=float)
         self.u_max = u_max
 
+        self.k0, self.k1 = float(self.gain[0]), float(self.gain[1])
+
     def act(self, obs: np.ndarray, wind: np.ndarray) -> np.ndarray:
         """obs (N, 2) sensed position and velocity, wind (N,) → action (N,)."""
         return expert_action(obs[:, 0], obs[:, 1], wind, self.gain, self.u_max)
+
+    def act_one(self, x: float, v: float, wind: float) -> float:
+        """``act`` for one robot, in floats."""
+        return expert_scalar(x, v, wind, self.k0, self.k1, self.u_max)
 
 
 def history_features(history: np.ndarray, window: int, channels: int) -> np.ndarray:
@@ -254,6 +277,12 @@ class Student:
         self.teacher = teacher
         self.window = window
         self.channels = channels
+        # one robot (the live episode): a linear module's (1, n) @ (n, 1) is a dot product
+        Ws, bs = self.module.Ws, self.module.bs
+        linear = len(Ws) == 1 and Ws[0].shape[1] == 1
+        self._w = Ws[0][:, 0].copy() if linear else None
+        self._b = float(bs[0][0]) if linear else 0.0
+        self._scale = CHANNEL_SCALE[:channels]
 
     def features(self, history: np.ndarray) -> np.ndarray:
         return history_features(history, self.window, self.channels)
@@ -264,8 +293,18 @@ class Student:
 
     def act(self, history: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """history (N, K, 3) → (action (N,), wind estimate (N,))."""
+        if self._w is not None and len(history) == 1:   # the live robot: the same, in floats
+            w = self.estimate_one(history)
+            x, v = history[0, -1, :2].tolist()
+            return np.array([self.teacher.act_one(x, v, w)]), np.array([w])
         w_hat = self.estimate(history)
         return self.teacher.act(history[:, -1, :2], w_hat), w_hat
+
+    def estimate_one(self, history: np.ndarray) -> float:
+        """``estimate`` of one robot's history (1, K, 3) as a float (a linear module only)."""
+        assert self._w is not None
+        f = history[0, -self.window:, :self.channels] / self._scale
+        return (float(np.dot(f.ravel(), self._w)) + self._b) * 2.0   # CHANNEL_SCALE[U_PREV]
 
 
 # ---- training ----------------------------------------------------------------------------------
@@ -413,7 +452,6 @@ class WindSim(Sim):
             "memoryless": Student(models["memoryless"], self.teacher, 1, 2),
             "history_bc": Student(models["history_bc"], self.teacher, self.cfg.history, 3),
         }
-        self.teacher_gain = (float(self.teacher.gain[0]), float(self.teacher.gain[1]))
 
     def scene(self) -> dict:
         return {"dt": self.cfg.dt, "steps": self.cfg.steps, "lateral_range": 0.5,
@@ -422,26 +460,27 @@ class WindSim(Sim):
     # ---- live episode: the robot (student) and the teacher's ghost share start and gusts ----
     def start(self, seed: int) -> None:
         noise = make_noise(np.random.default_rng(seed), 1, self.cfg)
-        self.world = LiveWorld({k: np.repeat(a, 2, axis=0) for k, a in noise.items()}, self.cfg)
-        self.estimate = float(self.students[self.p["student"]].estimate(self.world.history[:1])[0])
+        self.world = LiveWorld(noise, self.cfg)
+        student = self.students[self.p["student"]]
+        self.estimate = student.estimate_one(self.world.history)
         self.err: list[tuple[float, float]] = []
 
     def step(self) -> dict:
         if self.done:
             return self.state()
-        w, world, cfg = float(self.p["wind"]), self.world, self.cfg
-        k0, k1 = self.teacher_gain
+        w, world = float(self.p["wind"]), self.world
         u_robot, w_hat = self.students[self.p["student"]].act(world.history)  # senses only
         xg, vg = world.obs[1]
-        world.step([float(u_robot[0]), expert_scalar(xg, vg, w, k0, k1, cfg.u_max)], [w, w])
+        world.step([float(u_robot[0]), self.teacher.act_one(xg, vg, w)], [w, w])
         self.estimate = float(w_hat[0])
         self.err.append((abs(world.x[0]), abs(world.x[1])))
         return self.state()
 
     def state(self) -> dict:
-        return {"t": self.world.t, "x": r4(self.world.x[0]), "ghost": r4(self.world.x[1]),
-                "wind": r4(self.p["wind"]), "estimate": r4(self.estimate),
-                "student": self.p["student"]}
+        world, p = self.world, self.p      # x, ghost and the estimate are floats already
+        return {"t": world.k - self.cfg.history, "x": round(world.x[0], 4),
+                "ghost": round(world.x[1], 4), "wind": r4(p["wind"]),
+                "estimate": round(self.estimate, 4), "student": p["student"]}
 
     @property
     def done(self) -> bool:
