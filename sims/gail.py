@@ -154,6 +154,9 @@ class GailSim(Sim):
         S, A = np.meshgrid(np.linspace(*cfg.s_range, cfg.grid), np.linspace(*cfg.a_range, cfg.grid))
         self.grid_pairs = np.column_stack([S.ravel(), A.ravel()])
         """where D's field is sampled: rows = actions (bottom to top), columns = states"""
+        # D sees the pairs centred on the plot and scaled to ±1 on it
+        self.d_shift = (sum(cfg.s_range) / 2, sum(cfg.a_range) / 2)
+        self.d_scale = ((cfg.s_range[1] - cfg.s_range[0]) / 2, (cfg.a_range[1] - cfg.a_range[0]) / 2)
 
     def scene(self) -> dict:
         cfg = self.cfg
@@ -166,9 +169,8 @@ class GailSim(Sim):
     def start(self, seed: int) -> None:
         cfg = self.cfg
         self.rng = np.random.default_rng(seed)
-        mid = (float(np.mean(cfg.s_range)), float(np.mean(cfg.a_range)))
-        half = (float(np.ptp(cfg.s_range)) / 2, float(np.ptp(cfg.a_range)) / 2)
-        self.D = Discriminator(cfg.d_hidden, cfg.d_lr, seed=seed % (2**31), scale=half, shift=mid)
+        self.D = Discriminator(cfg.d_hidden, cfg.d_lr, seed=seed % (2**31), scale=self.d_scale,
+                               shift=self.d_shift)
         self.policy = GaussianPolicy(*cfg.policy_init, lr=cfg.policy_lr)
         self.round = 0
         self.d_trained = False

@@ -8,8 +8,8 @@ the policy class 1 and uses the cost log D; the same game with the labels swappe
 
 Everything here is plain numpy with hand-written gradients: the networks are so small that a
 torch call would cost more than the arithmetic, and a live session trains them every round.
-Only the discriminator's initial weights come from torch (``nets.mlp``), so the architecture
-and its initialisation have one definition.
+Only the discriminator's initial weights come from torch: ``nets.mlp``'s (``torch.nn.Linear``'s
+initialisation, drawn from a generator of its own; a test holds them equal).
 """
 from __future__ import annotations
 
@@ -17,8 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from .nets import mlp, to_weights
+import torch
 
 
 # ---- the optimiser ----------------------------------------------------------------------------
@@ -88,14 +87,13 @@ class Discriminator:
 
     def __init__(self, hidden: int = 32, lr: float = 3e-3, seed: int = 0,
                  scale: tuple[float, float] = (1.0, 1.0), shift: tuple[float, float] = (0.0, 0.0)):
-        init = [w.numpy().astype(np.float32)
-                for w in to_weights(mlp(2, 1, hidden=hidden, layers=2 if hidden else 0, seed=seed))]
-        self.shapes = [w.T.shape for w in init[0::2]]   # (d_in, d_out); torch stores (d_out, d_in)
+        self.shapes = [(2, hidden), (hidden, hidden), (hidden, 1)] if hidden else [(2, 1)]
+        init = mlp_init(self.shapes, seed)
         self.theta = np.zeros(sum((i + 1) * o for i, o in self.shapes), dtype=np.float32)
         self._blocks = self._views(self.theta)
         self.layers = [(B[:-1], B[-1]) for B in self._blocks]
         for (W, b), w0, b0 in zip(self.layers, init[0::2], init[1::2]):
-            W[...], b[...] = w0.T, b0
+            W[...], b[...] = w0, b0
         self._grad = np.zeros_like(self.theta)          # reused by every backward pass
         self._grad_blocks = self._views(self._grad)
         self._work: dict[int, _Work] = {}
@@ -205,6 +203,22 @@ class Discriminator:
         expert = sigmoid(logit[:len(z_expert)].astype(np.float64)) > 0.5
         policy = sigmoid(logit[len(z_expert):].astype(np.float64)) <= 0.5
         return 0.5 * float(expert.mean() + policy.mean())
+
+
+def mlp_init(shapes: list[tuple[int, int]], seed: int) -> list[np.ndarray]:
+    """[W0ᵀ, b0, W1ᵀ, b1, ...] (float32) of layers (d_in, d_out): the weights that
+    ``nets.mlp(..., seed=seed)`` starts from — ``torch.nn.Linear``'s initialisation (weight
+    then bias, layer by layer, U(±1/√d_in) each), drawn from a generator of its own: a seventh
+    of the cost of building the torch modules, and torch's global generator is left alone."""
+    gen = torch.Generator().manual_seed(seed)
+    out = []
+    for d_in, d_out in shapes:
+        W, b = torch.empty(d_out, d_in), torch.empty(d_out)
+        torch.nn.init.kaiming_uniform_(W, a=math.sqrt(5), generator=gen)   # as Linear does
+        bound = 1 / math.sqrt(d_in)
+        torch.nn.init.uniform_(b, -bound, bound, generator=gen)
+        out += [W.numpy().T, b.numpy()]
+    return out
 
 
 class _Work:
@@ -372,13 +386,15 @@ def mean_distance(p: np.ndarray, q: np.ndarray, same: bool = False) -> float:
     so the N zero distances of each row to itself are left out.
 
     The N·M distances are worked out in float32 (each within about 1e-7 of its float64 value,
-    at a third of the cost) and summed in float64."""
-    p32, q32 = np.asarray(p, np.float32), np.asarray(q, np.float32)
-    sq = np.subtract.outer(p32[:, 0], q32[:, 0])  # squared distances, one coordinate at a time
+    at a third of the cost), row by row against all of q (a contiguous, vectorised loop; an
+    ``outer`` is not), each row of M summed in float32 and the N row sums in float64."""
+    p32, q32 = np.asarray(p, np.float32).T, np.asarray(q, np.float32).T   # (d, N), (d, M)
+    sq = np.subtract(p32[0][:, None], q32[0])   # squared distances, one coordinate at a time
     sq *= sq
-    for k in range(1, p32.shape[1]):
-        d = np.subtract.outer(p32[:, k], q32[:, k])
+    d = np.empty_like(sq)
+    for k in range(1, len(p32)):
+        np.subtract(p32[k][:, None], q32[k], out=d)
         d *= d
         sq += d
-    total = float(np.sqrt(sq, out=sq).sum(dtype=np.float64))
+    total = float(np.sqrt(sq, out=sq).sum(axis=1).sum(dtype=np.float64))
     return total / (len(p) * (len(p) - 1) if same else len(p) * len(q))
