@@ -1,51 +1,48 @@
 """The only language trusted and untrusted code share: size-capped, length-framed JSON.
 
-A frame is a 4-byte big-endian length followed by that many bytes of UTF-8 JSON. Values are
-plain JSON plus two tagged objects:
+A frame is a 4-byte big-endian length followed by that many bytes: UTF-8 JSON, and when the
+value holds numpy arrays, a NUL byte (never part of JSON text) and the arrays' raw bytes, the
+*attachments*. Values are plain JSON plus two tagged objects:
 
-* ``{"__ndarray__": [flat values], "dtype": "float64", "shape": [2, 3]}`` for numpy arrays
-  (numeric and bool dtypes only, C order);
+* ``{"__ndarray__": offset, "dtype": "float64", "shape": [2, 3]}`` for numpy arrays (numeric
+  and bool dtypes only): the elements' little-endian bytes in C order, at that offset of the
+  attachments -- 8 bytes a float64 instead of ~19 characters of decimal text, copied at C
+  speed on both sides (no per-element Python object, no printing or parsing of floats);
 * ``{"__tuple__": [...]}`` so that ``return obs, act`` comes back as a tuple.
 
-Nothing is ever pickled. Decoding checks the nesting depth, the dtype, the shape and the
-element count, so a hostile child can at worst make its own answer wrong.
+Nothing is ever pickled. Decoding checks the nesting depth, the dtype, the shape, that the
+bytes the shape implies lie inside the attachments, that no byte is decoded twice (so a reply
+cannot make the parent copy more than it sent), and that bools are 0 or 1; an array's
+elements count against the caller's budget before any is decoded. A hostile child can at
+worst make its own answer wrong.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import select
-import struct
-import time
 from typing import Any
 
 import numpy as np
 
+# the frames themselves (a length, then the body) and their errors, named here too
+from .frames import (HEADER, Closed, FrameReader, FrameTooLarge, ProtocolError, Timeout,  # noqa: F401
+                     read_frame, write_frame)
+
 MAX_DEPTH = 32
 MAX_NDIM = 32
-HEADER = struct.Struct(">I")
 ALLOWED_DTYPES = frozenset(
     ["bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
      "float16", "float32", "float64"]
 )
 _MARKERS = ("__ndarray__", "__tuple__")
 _NATIVE = {np.dtype(name): name for name in ALLOWED_DTYPES}  # dtype.name is slow Python code
-
-
-class ProtocolError(ValueError):
-    """A value cannot be encoded, or a frame is malformed."""
-
-
-class FrameTooLarge(ProtocolError):
-    """The encoded value (or announced frame) exceeds the cap."""
-
-    def __init__(self, size: int, cap: int):
-        super().__init__(f"{size} bytes, the limit is {cap}")
-        self.size = size
-        self.cap = cap
+#: each allowed dtype's little-endian wire form, and its native form
+_WIRE = {name: np.dtype(name).newbyteorder("<") for name in ALLOWED_DTYPES}
+_NATIVE_OF = {name: np.dtype(name) for name in ALLOWED_DTYPES}
+#: separates a frame's JSON from its attachments (JSON text never holds a raw NUL)
+SEPARATOR = b"\x00"
 
 
 # ---------------------------------------------------------------- values <-> JSON trees
@@ -103,7 +100,20 @@ def _array_tree(a: np.ndarray) -> dict:
         name = _NATIVE[a.dtype]
     if a.ndim > MAX_NDIM:
         raise ProtocolError("array has too many dimensions")
-    return {"__ndarray__": np.asarray(a).ravel().tolist(), "dtype": name, "shape": list(a.shape)}
+    wire = _WIRE[name]
+    if a.dtype != wire:
+        a = a.astype(wire)  # a big-endian host (never in practice)
+    return {"__ndarray__": _Raw(np.asarray(a).tobytes()), "dtype": name, "shape": list(a.shape)}
+
+
+class _Raw:
+    """An array's bytes in an encoded tree: :func:`encode` moves them to the attachments and
+    writes their offset in their place."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes):
+        self.data = data
 
 
 def clean_text(s: str) -> str:
@@ -143,18 +153,23 @@ class TooComplex(ProtocolError):
 MAX_INT = 2 ** 1023
 
 
-def from_tree(tree: Any, max_values: int | None = None, max_containers: int | None = None) -> Any:
-    """Inverse of :func:`to_tree`, validating everything (raises ProtocolError).
+def from_tree(tree: Any, max_values: int | None = None, max_containers: int | None = None,
+              attachments: bytes | memoryview = b"") -> Any:
+    """Inverse of :func:`to_tree`, validating everything (raises ProtocolError); the arrays'
+    bytes are read from ``attachments`` (the frame's, from :func:`loads_frame`).
 
     Iterative, with a budget: every value and every container is counted as it is rebuilt,
     and the walk stops as soon as ``max_values`` or ``max_containers`` is passed, so a reply
     made of a million tiny containers costs the parent a bounded amount of work. Array
-    elements count as values (they are converted by numpy, not by this loop).
+    elements count as values (they are converted by numpy, not by this loop), before any of
+    them is decoded.
     """
+    arrays = _Arrays(attachments)
     if max_values is None and max_containers is None:
-        flat = _flat_from_tree(tree)
+        flat = _flat_from_tree(tree, arrays)
         if flat is not _NOT_FLAT:
             return flat
+        arrays = _Arrays(attachments)
     values, containers = 1, 1 if isinstance(tree, (list, dict)) else 0
 
     def count(children) -> None:
@@ -191,13 +206,12 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
                 for i in range(len(node) - 1, -1, -1):
                     stack.append((node[i], depth + 1, value, i))
             elif "__ndarray__" in node:
-                flat = node.get("__ndarray__")
-                if isinstance(flat, list):
-                    values += len(flat)  # converted by numpy, never walked here
-                    if max_values is not None and values > max_values:
-                        raise TooComplex(f"the value holds more than {max_values} numbers and "
-                                         f"containers")
-                value = _array_from_tree(node)
+                n = _array_size(node)  # counted before a byte of it is decoded
+                values += n
+                if max_values is not None and values > max_values:
+                    raise TooComplex(f"the value holds more than {max_values} numbers and "
+                                     f"containers")
+                value = arrays.decode(node, n)
             elif "__tuple__" in node:
                 items = node["__tuple__"]
                 if len(node) != 1 or not isinstance(items, list):
@@ -226,7 +240,7 @@ _NOT_FLAT = object()
 _PLAIN = (float, bool, type(None))
 
 
-def _flat_from_tree(tree: Any) -> Any:
+def _flat_from_tree(tree: Any, arrays: "_Arrays") -> Any:
     """What :func:`from_tree` makes of the common shapes -- a plain value, ``{}``, an array, or
     a list of those (a call's arguments) -- without its general walk; ``_NOT_FLAT`` for any
     other tree, which then takes the general path (and its errors)."""
@@ -238,7 +252,7 @@ def _flat_from_tree(tree: Any) -> Any:
     if kind is dict:
         if not tree:
             return {}
-        return _array_from_tree(tree) if "__ndarray__" in tree else _NOT_FLAT
+        return arrays.decode(tree) if "__ndarray__" in tree else _NOT_FLAT
     if kind is not list:
         return _NOT_FLAT
     out = []
@@ -247,7 +261,7 @@ def _flat_from_tree(tree: Any) -> Any:
         if kind in _PLAIN or (kind is str and item.isascii()) or (kind is int and -MAX_INT <= item <= MAX_INT):
             out.append(item)
         elif kind is dict and "__ndarray__" in item:
-            out.append(_array_from_tree(item))
+            out.append(arrays.decode(item))
         else:
             return _NOT_FLAT
     return out
@@ -291,47 +305,100 @@ def _freeze_tuples(value: Any) -> Any:
     return frozen[id(value)] if isinstance(value, _TupleBuilder) else value
 
 
-def _array_from_tree(tree: dict) -> np.ndarray:
-    flat, dtype, shape = tree.get("__ndarray__"), tree.get("dtype"), tree.get("shape")
-    if set(tree) != {"__ndarray__", "dtype", "shape"}:
+def _array_size(tree: dict) -> int:
+    """A tagged array's element count, once its keys, dtype, offset and shape are checked
+    (raises ProtocolError); nothing of its data is read."""
+    offset, dtype, shape = tree.get("__ndarray__"), tree.get("dtype"), tree.get("shape")
+    if len(tree) != 3 or "dtype" not in tree or "shape" not in tree:
         raise ProtocolError("malformed array")
-    if dtype not in ALLOWED_DTYPES or not isinstance(flat, list) or not isinstance(shape, list):
+    if type(dtype) is not str or dtype not in ALLOWED_DTYPES or type(offset) is not int \
+            or offset < 0 or type(shape) is not list:
         raise ProtocolError("malformed array")
     if len(shape) > MAX_NDIM or not all(type(n) is int and n >= 0 for n in shape):
         raise ProtocolError("malformed array shape")
-    if math.prod(shape) != len(flat):
-        raise ProtocolError("array shape does not match its data")
+    return math.prod(shape)
+
+
+class _Arrays:
+    """One frame's attachments, read by the arrays of its tree: each array's bytes must lie
+    inside them, and all arrays together may read no more bytes than there are (no byte is
+    decoded twice, whatever offsets a hostile peer writes)."""
+
+    __slots__ = ("data", "left")
+
+    def __init__(self, data: bytes | memoryview):
+        self.data = data
+        self.left = len(data)
+
+    def decode(self, tree: dict, n: int | None = None) -> np.ndarray:
+        """A tagged array, decoded (``n``: its size, if :func:`_array_size` checked it)."""
+        n = _array_size(tree) if n is None else n
+        dtype = tree["dtype"]
+        wire = _WIRE[dtype]
+        start = tree["__ndarray__"]
+        nbytes = n * wire.itemsize
+        if nbytes > self.left or start + nbytes > len(self.data):
+            raise ProtocolError("array shape does not match its data")
+        self.left -= nbytes
+        raw = self.data[start:start + nbytes]
+        if dtype == "bool" and bytes(raw).translate(None, b"\x00\x01"):
+            raise ProtocolError("array elements must be numbers")   # a bool byte not 0 or 1
+        # a copy in native byte order: writable, owning its memory, not the frame's
+        return np.frombuffer(raw, wire).astype(_NATIVE_OF[dtype]).reshape(tree["shape"])
+
+
+def encode(tree: Any, base: int = 0) -> tuple[bytes, list[bytes]]:
+    """An already converted tree as its JSON and its arrays' bytes, in order; the offsets
+    written start at ``base`` (a message whose attachments follow others')."""
+    parts: list[bytes] = []
+    size = base
+
+    def attach(o: Any) -> int:
+        nonlocal size
+        if not isinstance(o, _Raw):
+            raise TypeError(f"{type(o).__name__} is not JSON serializable")
+        parts.append(o.data)
+        size += len(o.data)
+        return size - len(o.data)
+
+    encoder = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, default=attach)
     try:
-        # no dtype first: strings, None, nested lists or huge ints give a non-numeric or
-        # non-flat array instead of being silently converted
-        raw = np.array(flat)
-        if raw.ndim != 1 or (raw.size and raw.dtype.kind not in "biuf"):
-            raise ProtocolError("array elements must be numbers")
-        return raw.astype(dtype).reshape(shape)
-    except (ValueError, OverflowError, TypeError) as e:
-        raise ProtocolError(f"bad array data: {e}") from None
+        return encoder.encode(tree).encode("utf-8", "surrogatepass"), parts
+    except (ValueError, TypeError, RecursionError) as e:
+        raise ProtocolError(f"cannot encode: {e}") from None
 
 
-_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False)
+def frame_body(head: bytes, parts: list[bytes]) -> bytes:
+    """A frame's body: the JSON, and the attachments after the separator if there are any."""
+    return head + SEPARATOR + b"".join(parts) if parts else head
 
 
 def dumps(tree: Any, cap: int | None = None) -> bytes:
-    """JSON-encode an already converted tree; NaN and infinities are kept (JSON extension)."""
-    try:
-        data = _ENCODER.encode(tree).encode("utf-8", "surrogatepass")
-    except (ValueError, TypeError, RecursionError) as e:
-        raise ProtocolError(f"cannot encode: {e}") from None
+    """Encode an already converted tree as a frame's body; NaN and infinities are kept (JSON
+    extension)."""
+    data = frame_body(*encode(tree))
     if cap is not None and len(data) > cap:
         raise FrameTooLarge(len(data), cap)
     return data
 
 
-def loads(data: bytes) -> Any:
-    """Parse JSON bytes from an untrusted peer (depth is re-checked by from_tree)."""
+def loads_frame(data: bytes) -> tuple[Any, bytes | memoryview]:
+    """A frame's body from an untrusted peer: its parsed JSON (depth is re-checked by
+    from_tree) and its attachments (empty if it has none), for :func:`from_tree`."""
+    end = data.find(SEPARATOR)
+    attachments: bytes | memoryview = b""
+    if end >= 0:
+        attachments = memoryview(data)[end + 1:]
+        data = data[:end]
     try:
-        return json.loads(data.decode("utf-8", "surrogatepass"))
+        return json.loads(data.decode("utf-8", "surrogatepass")), attachments
     except (ValueError, RecursionError, UnicodeDecodeError) as e:
         raise ProtocolError(f"malformed JSON: {str(e)[:200]}") from None
+
+
+def loads(data: bytes) -> Any:
+    """A frame's JSON alone (for messages that carry no arrays)."""
+    return loads_frame(data)[0]
 
 
 def encode_value(value: Any, cap: int | None = None) -> bytes:
@@ -340,127 +407,5 @@ def encode_value(value: Any, cap: int | None = None) -> bytes:
 
 def decode_value(data: bytes, max_values: int | None = None,
                  max_containers: int | None = None) -> Any:
-    return from_tree(loads(data), max_values, max_containers)
-
-
-# ---------------------------------------------------------------- frames over fds
-
-def write_frame(fd: int, payload: bytes, deadline: float | None = None) -> None:
-    """Write one frame. With a deadline the fd must be non-blocking: a peer that stops
-    reading then costs a Timeout, not a thread blocked forever. The write is tried first and
-    the poll made only when the pipe is full (one system call in the usual case)."""
-    data = HEADER.pack(len(payload)) + payload
-    view = memoryview(data)
-    while view:
-        try:
-            n = os.write(fd, view)
-        except BlockingIOError:
-            if deadline is None:
-                continue
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise Timeout() from None
-            poller = select.poll()
-            poller.register(fd, select.POLLOUT)
-            if not poller.poll(max(1, int(remaining * 1000))):
-                raise Timeout() from None
-            continue
-        view = view[n:]
-
-
-class Timeout(Exception):
-    """The deadline passed before a whole frame arrived."""
-
-
-class Closed(Exception):
-    """The peer closed the pipe."""
-
-
-#: a read that returns less than this while more is awaited is "short": the next read waits
-#: a little first (doubling up to BACKOFF_MAX), so a peer trickling a frame a byte at a time
-#: costs a bounded number of wake-ups instead of one system call per byte
-SHORT_READ = 4096
-BACKOFF_START, BACKOFF_MAX = 0.0005, 0.02
-
-
-def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
-    chunks = []
-    backoff = 0.0
-    while n:
-        if deadline is not None:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise Timeout()
-            if backoff:
-                time.sleep(min(backoff, remaining))
-            poller = select.poll()  # not select.select: server fds can exceed FD_SETSIZE
-            poller.register(fd, select.POLLIN)
-            if not poller.poll(max(1, int((deadline - time.monotonic()) * 1000))):
-                raise Timeout()
-        chunk = os.read(fd, min(n, 1 << 20))
-        if not chunk:
-            raise Closed()
-        chunks.append(chunk)
-        n -= len(chunk)
-        if n and len(chunk) < SHORT_READ:
-            backoff = min(BACKOFF_MAX, max(BACKOFF_START, 2 * backoff))
-        else:
-            backoff = 0.0
-    return b"".join(chunks)
-
-
-class FrameReader:
-    """Frames from one non-blocking fd, in as few system calls as the peer allows: each read
-    takes whatever has arrived (a whole frame, or the several answers of a batch at once) and
-    the rest is kept for the next frame; a poll is made only when nothing is there. Every
-    wait ends at the deadline, and a peer trickling bytes is read with back-off, as with
-    :func:`read_frame`."""
-
-    def __init__(self, fd: int):
-        self.fd = fd
-        self.buffer = bytearray()
-
-    def read_frame(self, cap: int, deadline: float) -> bytes:
-        """One frame; FrameTooLarge is raised from the header, before the body is awaited."""
-        self._fill(HEADER.size, deadline)
-        (size,) = HEADER.unpack_from(self.buffer)
-        if size > cap:
-            raise FrameTooLarge(size, cap)
-        end = HEADER.size + size
-        self._fill(end, deadline)
-        frame = bytes(self.buffer[HEADER.size:end])
-        del self.buffer[:end]
-        return frame
-
-    def _fill(self, n: int, deadline: float) -> None:
-        backoff = 0.0
-        while len(self.buffer) < n:
-            if backoff:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise Timeout()
-                time.sleep(min(backoff, remaining))
-            try:
-                chunk = os.read(self.fd, min(max(1 << 16, n - len(self.buffer)), 1 << 20))
-            except BlockingIOError:
-                remaining = deadline - time.monotonic()
-                poller = select.poll()  # not select.select: server fds can exceed FD_SETSIZE
-                poller.register(self.fd, select.POLLIN)
-                if remaining <= 0 or not poller.poll(max(1, int(remaining * 1000))):
-                    raise Timeout() from None
-                continue
-            if not chunk:
-                raise Closed()
-            self.buffer += chunk
-            if len(self.buffer) < n and len(chunk) < SHORT_READ:
-                backoff = min(BACKOFF_MAX, max(BACKOFF_START, 2 * backoff))
-            else:
-                backoff = 0.0
-
-
-def read_frame(fd: int, cap: int, deadline: float | None = None) -> bytes:
-    """Read one frame; FrameTooLarge is raised from the header alone, before reading the body."""
-    (size,) = HEADER.unpack(_read_exact(fd, HEADER.size, deadline))
-    if size > cap:
-        raise FrameTooLarge(size, cap)
-    return _read_exact(fd, size, deadline)
+    tree, attachments = loads_frame(data)
+    return from_tree(tree, max_values, max_containers, attachments)
