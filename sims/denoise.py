@@ -143,8 +143,13 @@ class LiveSteps:
         assert net.c == 0, "the live batch has no conditioning"
         self.net, self.schedule = net, schedule      # what it was built from
         self.sampler, self.clip = sampler, schedule.clip_sample
-        self.w_x = net.W_x[0] if net.d == 1 else None      # x (n, 1) @ W_x is x · W_x[0]
-        self.W_x, self.layers = net.W_x, list(zip(net.Ws[1:], net.bs[1:]))
+        # SiLU(h) = h·(½ + ½·tanh(½h)) = u·(1 + tanh u) with u = ½h, exactly (halving is
+        # exact in binary floating point), so every layer but the head is built to give u:
+        # its weights and bias halved, which halves each product and sum exactly
+        self.w_x = net.W_x[0] * 0.5 if net.d == 1 else None  # x (n, 1) @ W_x is x · W_x[0]
+        self.W_x = net.W_x * 0.5
+        self.layers = [(W * 0.5, b * 0.5) for W, b in zip(net.Ws[1:-1], net.bs[1:-1])]
+        self.head = (net.Ws[-1], net.bs[-1])
         ts = [int(t) for t in timesteps]
         self.steps = []
         for i, t in enumerate(ts):
@@ -158,22 +163,26 @@ class LiveSteps:
                         math.sqrt(max((1 - ab_p) / (1 - ab_t) * beta_t, 1e-20)) if t > 0 else None)
             else:                                            # Schedule.ddim_step's
                 coef = (math.sqrt(ab_p), math.sqrt(1 - ab_p), None)
-            self.steps.append((net.first_bias[t], math.sqrt(1 - ab_t), math.sqrt(ab_t), coef))
+            self.steps.append((net.first_bias[t] * 0.5, math.sqrt(1 - ab_t), math.sqrt(ab_t),
+                               coef))
 
     def __call__(self, k: int, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """x_t → x_prev at the batch's step ``k`` (x (n, d) float64, not changed)."""
-        first_bias, s_eps, s_ab, (c0, c1, sd) = self.steps[k]
-        h = x * self.w_x if self.w_x is not None else x @ self.W_x
-        h += first_bias                                      # NumpyEpsNet.__call__
+        half_bias, s_eps, s_ab, (c0, c1, sd) = self.steps[k]
+        u = x * self.w_x if self.w_x is not None else x @ self.W_x
+        u += half_bias                                       # NumpyEpsNet.__call__, halved
         for W, b in self.layers:
-            g = h * 0.5
-            np.tanh(g, out=g)
-            g *= 0.5
-            g += 0.5
-            g *= h
-            h = g @ W
-            h += b
-        eps = h                                              # ε̂ (n, d)
+            a = np.tanh(u)
+            a += 1.0
+            a *= u                                           # SiLU of the layer's input
+            u = a @ W
+            u += b
+        a = np.tanh(u)
+        a += 1.0
+        a *= u
+        W, b = self.head
+        eps = a @ W
+        eps += b                                             # ε̂ (n, d)
         x0 = eps * s_eps                                     # Schedule.predict_x0
         np.subtract(x, x0, out=x0)
         x0 /= s_ab
@@ -194,11 +203,11 @@ class LiveSteps:
         return x0
 
 
-_live: dict[tuple, tuple[np.ndarray, LiveSteps, list[float]]] = {}
+_live: dict[tuple, tuple[list[int], LiveSteps, list[float]]] = {}
 
 
 def live_steps(net: ddpm.NumpyEpsNet, schedule: ddpm.Schedule, steps: int,
-               sampler: str) -> tuple[np.ndarray, LiveSteps, list[float]]:
+               sampler: str) -> tuple[list[int], LiveSteps, list[float]]:
     """A live batch's timesteps, ``LiveSteps`` and noise level per step, built once per net,
     schedule, steps and sampler (read-only; a class's batches land and drop all the time)."""
     key = (id(net), id(schedule), steps, sampler)
@@ -210,7 +219,7 @@ def live_steps(net: ddpm.NumpyEpsNet, schedule: ddpm.Schedule, steps: int,
                   for t in timesteps]
         if len(_live) > 1024:
             _live.clear()
-        held = _live[key] = (timesteps, live, levels)
+        held = _live[key] = ([int(t) for t in timesteps], live, levels)
     return held
 
 
@@ -334,6 +343,7 @@ class DenoiseSim(Sim):
         self.timesteps, self.live, self.noise_levels = live_steps(
             self.net, self.schedule, self.p["steps"], self.sampler)
         self.x = self.rng.standard_normal((self.p["count"], 1))   # (count, 1) x_T
+        self.candidates: list[float] | None = None   # the frame's x, rounded (once per x)
         self.k = 0               # reverse steps taken in this batch
         self.hold = 0
 
@@ -348,6 +358,7 @@ class DenoiseSim(Sim):
                 self._drop()
             return self.state()
         self.x = self.live(self.k, self.x, self.rng)   # ddpm.denoise_step, precomputed
+        self.candidates = None
         self.k += 1
         if self.landed:
             for key, v in landing_counts(self.x[:, 0], self.cfg).items():
@@ -356,13 +367,15 @@ class DenoiseSim(Sim):
         return self.state()
 
     def state(self) -> dict:
-        landed = self.landed
+        k, n = self.k, len(self.timesteps)
+        landed = k >= n
+        if self.candidates is None:          # a landed batch rests: the same list, not redone
+            self.candidates = self.x[:, 0].round(4).tolist()
         return {
-            "candidates": self.x[:, 0].round(4).tolist(),
-            "step": self.k, "steps": len(self.timesteps),
-            "t": -1 if landed else int(self.timesteps[self.k]),
-            "noise_level": 0.0 if landed else self.noise_levels[self.k],
-            "landed": self.landed, "batch": self.batch, "sampler": self.sampler,
+            "candidates": self.candidates, "step": k, "steps": n,
+            "t": -1 if landed else self.timesteps[k],
+            "noise_level": 0.0 if landed else self.noise_levels[k],
+            "landed": landed, "batch": self.batch, "sampler": self.sampler,
             "tally": dict(self.tally),
         }
 
