@@ -173,6 +173,10 @@ def connection_class(timeout: float) -> type[sqlite3.Connection]:
                 conn._after()
 
     class Connection(sqlite3.Connection):
+        #: write transactions ended (committed or rolled back) on every connection of this
+        #: class, counted after each ends and while its lock is still held (one at a time)
+        writes = 0
+
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
             self._holds = False
@@ -198,6 +202,7 @@ def connection_class(timeout: float) -> type[sqlite3.Connection]:
         def _release(self) -> None:
             if self._holds:
                 self._holds = False
+                Connection.writes += 1
                 lock.release()
 
         def commit(self) -> None:
@@ -226,10 +231,12 @@ class Database:
 
     def __init__(self, url: str):
         self.url = url
+        self._sqlite_class: type | None = None
         kwargs: dict[str, Any] = {}
         if url.startswith("sqlite"):
+            self._sqlite_class = connection_class(SQLITE_BUSY_SECONDS)
             kwargs["connect_args"] = {"check_same_thread": False, "timeout": SQLITE_BUSY_SECONDS,
-                                      "factory": connection_class(SQLITE_BUSY_SECONDS)}
+                                      "factory": self._sqlite_class}
             # Connections are kept (opening one costs its pragmas, and closing the last one
             # checkpoints and deletes the WAL: both per request without a pool), but the pool
             # has no limit: a request holds its connection across thread hops (dependencies
@@ -269,6 +276,14 @@ class Database:
 
     def session(self) -> Session:
         return self.sessions()
+
+    def writes(self) -> int | None:
+        """How many write transactions this process has ended on a SQLite database: what was
+        read after taking the number N is still current while the number is N. None
+        on PostgreSQL, where other processes write too. Like the token cache, this assumes one
+        process writes a SQLite database (SPEC §11: several processes share PostgreSQL)."""
+        cls = self._sqlite_class
+        return None if cls is None else cls.writes  # type: ignore[attr-defined]
 
 
 async def get_db(request: Request) -> AsyncIterator[Session]:

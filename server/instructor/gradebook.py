@@ -9,11 +9,8 @@ from __future__ import annotations
 import csv
 import io
 
-from sqlalchemy.orm import Session
-
 from .. import content
 from ..labs.registry import registry
-from .progress import class_progress
 
 FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
 
@@ -37,12 +34,13 @@ def items() -> list[tuple[str, str, float]]:
     return quizzes + labs
 
 
-def rows(db: Session) -> list[dict]:
-    """Per student: quiz first-attempt marks (1/0), each lab's best score, and the total."""
+def rows(progress: list[dict]) -> list[dict]:
+    """Per student of ``progress`` (:func:`~server.instructor.progress.class_progress`): quiz
+    first-attempt marks (1/0), each lab's best score, and the total."""
     quiz_ids = [q.id for q in content.quizzes()]
     lab_ids = [lab.id for lab in sorted(registry().all(), key=lambda l: l.chapter)]
     out = []
-    for s in class_progress(db):
+    for s in progress:
         marks = {q: 1 if s["quizzes"].get(q, {}).get("first_correct") else 0 for q in quiz_ids}
         best = {lab: float(s["labs"][lab]["best"]) if lab in s["labs"] else 0.0 for lab in lab_ids}
         total = round(sum(marks.values()) + sum(best.values()), 4)
@@ -59,22 +57,22 @@ def _write(table: list[list]) -> str:
     return "\ufeff" + buf.getvalue()
 
 
-def plain(db: Session) -> str:
+def plain(progress: list[dict]) -> str:
     ids = [i for i, _, _ in items()]
     table: list[list] = [["id", "name", "email", *ids, "total"]]
-    for r in rows(db):
+    for r in rows(progress):
         table.append([r["id"], r["name"], r["email"], *(r["scores"][i] for i in ids), r["total"]])
     return _write(table)
 
 
-def canvas(db: Session) -> str:
+def canvas(progress: list[dict]) -> str:
     """Canvas's gradebook import: Student, ID, SIS User ID, SIS Login ID, Section, then one
     ``Title (id)`` column per item, a ``Points Possible`` row first."""
     its = items()
     table: list[list] = [["Student", "ID", "SIS User ID", "SIS Login ID", "Section",
                           *(f"{title} ({i})" for i, title, _ in its)],
                          ["Points Possible", "", "", "", "", *(p for _, _, p in its)]]
-    for r in rows(db):
+    for r in rows(progress):
         table.append([r["name"], r["id"], r["email"], r["email"], "",
                       *(r["scores"][i] for i, _, _ in its)])
     return _write(table)

@@ -9,7 +9,8 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response
-from pydantic import AfterValidator, BaseModel
+from pydantic import AfterValidator, BaseModel, TypeAdapter
+from pydantic_core import to_json
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
@@ -18,7 +19,7 @@ from .. import content
 from ..auth import require_instructor
 from ..db import Student, Submission, get_db
 from ..instructor import gradebook
-from ..instructor.progress import class_progress, item_analysis
+from ..instructor.progress import class_progress, item_analysis, progress_cache
 from ..instructor.regrade import Busy, Regrades
 from ..instructor.roster import RosterInvalid, import_roster, reissue
 from ..labs.registry import registry
@@ -190,15 +191,23 @@ def _labs() -> list[dict]:
     return [lab.summary() for lab in sorted(registry().all(), key=lambda l: l.chapter)]
 
 
+_ROSTER = TypeAdapter(Roster)
+
+
 @router.get("/students", response_model=Roster)
-def students(request: Request, db: Session = Depends(get_db)) -> dict:
+def students(request: Request, db: Session = Depends(get_db)) -> Response:
     """Every student with progress: chapters opened, runs per sim, quizzes (the first
     attempt's choice), and per lab the number of submissions and the best score."""
-    return {"join_code": request.app.state.join_code,
-            "chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
-                          "quiz": c.quiz} for c in content.chapters()],
-            "labs": _labs(),
-            "students": class_progress(db, visit_recorder(request.app.state).pending())}
+    state = request.app.state
+    progress = class_progress(db, visit_recorder(state).pending(), progress_cache(state), state.db)
+    # the few course rows through the model; the students' rows are already of its types
+    # (progress.stored_progress), so they are written as they are: the same JSON, without
+    # validating a few thousand values on every poll
+    head = _ROSTER.dump_python(_ROSTER.validate_python(
+        {"join_code": state.join_code, "labs": _labs(), "students": [],
+         "chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
+                       "quiz": c.quiz} for c in content.chapters()]}), mode="json")
+    return Response(to_json({**head, "students": progress}), media_type="application/json")
 
 
 class QuizItems(BaseModel):
@@ -428,11 +437,13 @@ def live(request: Request, db: Session = Depends(get_db)) -> dict:
 @router.get("/gradebook.csv", response_class=Response,
             responses={200: {"content": {"text/csv": {}},
                              "description": "one row per student (RFC 4180, UTF-8)"}})
-def gradebook_csv(format: Literal["plain", "canvas"] = "plain",
+def gradebook_csv(request: Request, format: Literal["plain", "canvas"] = "plain",
                   db: Session = Depends(get_db)) -> Response:
     """One row per student: id, name, email, each quiz (1 if the first attempt was right),
     each lab's best score, total. ``?format=canvas`` writes Canvas's import columns."""
-    text = gradebook.canvas(db) if format == "canvas" else gradebook.plain(db)
+    state = request.app.state
+    progress = class_progress(db, (), progress_cache(state), state.db)
+    text = gradebook.canvas(progress) if format == "canvas" else gradebook.plain(progress)
     name = "gradebook-canvas.csv" if format == "canvas" else "gradebook.csv"
     return Response(text.encode("utf-8"), media_type="text/csv; charset=utf-8",
                     headers={"Content-Disposition": f'attachment; filename="{name}"',

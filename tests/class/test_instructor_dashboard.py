@@ -1,0 +1,258 @@
+"""The instructor's dashboard reads (``/api/instructor/students`` and the gradebook CSV) give
+exactly what the plain definition gives — per student ORM queries' worth of progress through
+the response model — on a seeded class, and again after each kind of change lands: their
+cheaper statements, the cache kept between writes and the JSON written without the model
+must never show a stale or different dashboard."""
+from __future__ import annotations
+
+import random
+from collections import defaultdict
+from datetime import datetime, timedelta, timezone
+
+import pytest
+from sqlalchemy import case, event, func, insert, select, update
+
+from server import content
+from server.auth import hash_token
+from server.db import ChapterVisit, QuizAttempt, SimRun, Student, Submission, utcnow
+from server.instructor import gradebook
+from server.instructor.progress import ProgressCache
+from server.labs.registry import registry
+from server.routers.chapters import visit_recorder
+from server.routers.instructor import Roster, _labs
+from tests.labs.conftest import source
+
+#: SQLite and PostgreSQL (the cache is kept on one, not on the other)
+BOTH = pytest.mark.parametrize("database_url", ["sqlite", "postgresql"], indirect=True)
+
+INSTRUCTOR = {"Authorization": "Bearer instructor-secret-for-tests"}
+REF = source("mean-vs-mode", "reference.py")
+
+
+def reference_progress(db, unwritten=()) -> list[dict]:
+    """The dashboard's progress as first defined (before it was made cheap): kept here as
+    the definition the endpoints are checked against."""
+    unwritten = list(unwritten)
+    students = db.execute(select(Student.id, Student.name, Student.email, Student.created_at,
+                                 Student.join_hash, Student.joined_at)
+                          .order_by(Student.created_at, Student.id)).all()
+    opened: dict[str, list[int]] = defaultdict(list)
+    for sid, ch in db.execute(select(ChapterVisit.student_id, ChapterVisit.chapter_id)
+                              .order_by(ChapterVisit.chapter_id)):
+        opened[sid].append(ch)
+    for sid, ch in unwritten:
+        if ch not in opened[sid]:
+            opened[sid].append(ch)
+            opened[sid].sort()
+    runs: dict[str, dict[str, int]] = defaultdict(dict)
+    for sid, sim, n in db.execute(select(SimRun.student_id, SimRun.sim_id, SimRun.runs)):
+        runs[sid][sim] = n
+    quizzes: dict[str, dict[str, dict]] = defaultdict(dict)
+    agg = (select(QuizAttempt.student_id, QuizAttempt.quiz_id, func.count().label("n"),
+                  func.max(case((QuizAttempt.correct, 1), else_=0)).label("ever"),
+                  func.min(QuizAttempt.id).label("first_id"))
+           .group_by(QuizAttempt.student_id, QuizAttempt.quiz_id).subquery())
+    for sid, quiz, n, ever, choice, correct in db.execute(
+            select(agg.c.student_id, agg.c.quiz_id, agg.c.n, agg.c.ever, QuizAttempt.choice,
+                   QuizAttempt.correct).join(QuizAttempt, QuizAttempt.id == agg.c.first_id)):
+        quizzes[sid][quiz] = {"attempts": n, "correct": bool(ever), "first_choice": choice,
+                              "first_correct": bool(correct)}
+    labs: dict[str, dict[str, dict]] = defaultdict(dict)
+    for sid, lab, n, best, last in db.execute(
+            select(Submission.student_id, Submission.lab_id, func.count(),
+                   func.max(Submission.score), func.max(Submission.created_at))
+            .group_by(Submission.student_id, Submission.lab_id)):
+        labs[sid][lab] = {"submissions": n, "best": best, "last_at": last}
+    return [{"id": s.id, "name": s.name, "email": s.email, "created_at": s.created_at,
+             "roster": s.join_hash is not None, "joined": s.join_hash is None or s.joined_at is not None,
+             "chapters_opened": opened.get(s.id, []), "sim_runs": runs.get(s.id, {}),
+             "quizzes": quizzes.get(s.id, {}), "labs": labs.get(s.id, {})}
+            for s in students]
+
+
+def reference_students_json(client) -> bytes:
+    """What ``GET /api/instructor/students`` answered: the dict validated and written by its
+    response model (FastAPI's own path)."""
+    state = client.app.state
+    with state.db.session() as db:
+        body = {"join_code": state.join_code,
+                "chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
+                              "quiz": c.quiz} for c in content.chapters()],
+                "labs": _labs(),
+                "students": reference_progress(db, visit_recorder(state).pending())}
+    model = Roster.model_validate(body)
+    return model.model_dump_json().encode()
+
+
+def reference_gradebook(client, fmt: str) -> str:
+    with client.app.state.db.session() as db:
+        progress = reference_progress(db)
+    return gradebook.canvas(progress) if fmt == "canvas" else gradebook.plain(progress)
+
+
+def assert_dashboard_is_the_definition(client) -> None:
+    for _ in range(2):                   # the second read may come from the cache
+        r = client.get("/api/instructor/students", headers=INSTRUCTOR)
+        assert r.status_code == 200 and r.headers["content-type"] == "application/json"
+        assert r.content == reference_students_json(client)
+        for fmt in ("plain", "canvas"):
+            r = client.get(f"/api/instructor/gradebook.csv?format={fmt}", headers=INSTRUCTOR)
+            assert r.status_code == 200
+            assert r.content.decode("utf-8") == reference_gradebook(client, fmt)
+
+
+def seed_class(client, n: int = 40) -> list[dict]:
+    """``n`` students with tokens ``token-<i>``: some from a roster (joined or not), with
+    visits, sim runs, several quiz attempts and submissions with awkward scores and times."""
+    rng = random.Random(7)
+    quizzes = content.quizzes()
+    labs = [lab.id for lab in registry().all()]
+    sims = [s for c in content.chapters() for s in c.sims]
+    start = datetime(2026, 3, 1, 9, 0, 0, 123456, tzinfo=timezone.utc)
+    students = []
+    for i in range(n):
+        roster = i % 5 == 0
+        students.append({"id": f"s{i:03d}", "name": f"Stüdent {i} =1+1" if i % 7 else f"Ada {i}",
+                         "email": f"s{i}@example.org" if roster or i % 3 == 0 else None,
+                         "token_hash": hash_token(f"token-{i}"),
+                         # two share a moment: the order falls back to the id
+                         "created_at": start + timedelta(seconds=i // 2 * 3, microseconds=i % 2),
+                         "join_hash": hash_token(f"code-{i}") if roster else None,
+                         "joined_at": start + timedelta(minutes=5) if roster and i % 2 else None})
+    with client.app.state.db.engine.begin() as conn:
+        conn.execute(insert(Student), students)
+        conn.execute(insert(ChapterVisit), [
+            {"student_id": s["id"], "chapter_id": c.id, "first_at": start}
+            for s in students for c in content.chapters() if rng.random() < 0.6])
+        conn.execute(insert(SimRun), [
+            {"student_id": s["id"], "sim_id": sim, "runs": rng.randint(1, 9), "last_at": start}
+            for s in students for sim in sims if rng.random() < 0.4])
+        attempts = []
+        for s in students:
+            for q in quizzes:
+                for _ in range(rng.choice([0, 1, 1, 2, 3])):
+                    choice = rng.randrange(len(q.choices))
+                    attempts.append({"student_id": s["id"], "quiz_id": q.id, "choice": choice,
+                                     "correct": choice == q.answer, "created_at": start})
+        rng.shuffle(attempts)            # the first attempt is the lowest id, not the first row
+        conn.execute(insert(QuizAttempt), attempts)
+        conn.execute(insert(Submission), [
+            {"id": f"{s['id']}-{lab}-{k}", "lab_id": lab, "student_id": s["id"], "code": "pass",
+             "status": "graded", "score": rng.choice([0.0, 1.0, 2 / 3, 9.999999999999998, 10.0]),
+             "max_score": 10.0, "result": {},
+             "created_at": start + timedelta(seconds=rng.randint(0, 3000), microseconds=rng.randint(0, 999999))}
+            for s in students for lab in labs for k in range(rng.choice([0, 1, 2, 3]))])
+    return [{"id": s["id"], "headers": {"Authorization": f"Bearer token-{i}"}}
+            for i, s in enumerate(students)]
+
+
+@BOTH
+def test_the_dashboard_equals_its_definition_after_every_kind_of_change(client):
+    cls = seed_class(client)
+    assert_dashboard_is_the_definition(client)
+    ada, bob = cls[1], cls[2]
+    # a quiz answer (a first one, then another: the first choice stays)
+    for choice in (1, 0):
+        r = client.post("/api/quizzes/q2/answers", json={"choice": choice}, headers=ada["headers"])
+        assert r.status_code == 200, r.text
+        assert_dashboard_is_the_definition(client)
+    # a submission, graded
+    r = client.post("/api/labs/mean-vs-mode/submissions", json={"code": REF}, headers=bob["headers"])
+    assert r.status_code == 201, r.text
+    assert_dashboard_is_the_definition(client)
+    # a visit: not written yet, then written
+    assert client.get("/api/chapters/9", headers=bob["headers"]).status_code == 200
+    assert visit_recorder(client.app.state).pending()
+    assert_dashboard_is_the_definition(client)
+    client.portal.call(visit_recorder(client.app.state).flush)
+    assert_dashboard_is_the_definition(client)
+    # a rename, a roster student joining by their link, a new student, a roster import
+    assert client.patch("/api/me", json={"name": "Bob B."}, headers=bob["headers"]).status_code == 200
+    assert_dashboard_is_the_definition(client)
+    r = client.post("/api/students", json={"name": "x", "join_code": "code-0"})
+    assert r.status_code == 201, r.text
+    assert_dashboard_is_the_definition(client)
+    assert client.post("/api/students", json={"name": "Newcomer"}).status_code == 201
+    assert_dashboard_is_the_definition(client)
+    r = client.post("/api/instructor/roster", content="name,email\nEve,eve@example.org\n",
+                    headers={**INSTRUCTOR, "Content-Type": "text/csv"})
+    assert r.status_code == 201, r.text
+    assert_dashboard_is_the_definition(client)
+    # a score changed in place (as a regrade stores it)
+    with client.app.state.db.session() as s:
+        s.execute(update(Submission).where(Submission.student_id == ada["id"])
+                  .values(score=0.1, regraded_at=utcnow()))
+        s.commit()
+    assert_dashboard_is_the_definition(client)
+
+
+def count_statements(client):
+    seen: list[str] = []
+
+    def before(conn, cursor, statement, *args):  # noqa: ANN001
+        seen.append(statement)
+    event.listen(client.app.state.db.engine, "before_cursor_execute", before)
+    return seen
+
+
+@BOTH
+def test_the_progress_is_read_again_only_after_a_write(client, database_url):
+    cls = seed_class(client, 5)
+    client.get("/api/instructor/students", headers=INSTRUCTOR)
+    seen = count_statements(client)
+    for path in ("/api/instructor/students", "/api/instructor/gradebook.csv"):
+        assert client.get(path, headers=INSTRUCTOR).status_code == 200
+    reads = [s for s in seen if "quiz_attempts" in s]
+    if database_url is None:             # SQLite: this process writes alone; kept
+        assert reads == []
+    else:                                # PostgreSQL: other processes write too; never kept
+        assert len(reads) == 2
+    seen.clear()
+    r = client.post("/api/quizzes/q0/answers", json={"choice": 0}, headers=cls[0]["headers"])
+    assert r.status_code == 200
+    seen.clear()
+    body = client.get("/api/instructor/students", headers=INSTRUCTOR).json()
+    assert [s for s in seen if "quiz_attempts" in s]
+    assert body["students"][0]["quizzes"]["q0"]["attempts"] >= 1
+
+
+class Counting:
+    """A database whose write count a test moves."""
+
+    def __init__(self) -> None:
+        self.count: int | None = 0
+
+    def writes(self) -> int | None:
+        return self.count
+
+
+def test_a_result_read_while_a_write_landed_is_not_kept_as_current():
+    db, cache, calls = Counting(), ProgressCache(), []
+
+    def compute() -> list[dict]:
+        calls.append(1)
+        if len(calls) == 1:
+            db.count = 1                 # a commit while the statements run
+        return [{"n": len(calls)}]
+    assert cache.get(db, compute) == [{"n": 1}]
+    assert cache.get(db, compute) == [{"n": 2}]      # kept under the count before: stale
+    assert cache.get(db, compute) == [{"n": 2}]      # now current, and kept
+    db.count = None                                  # unknown (PostgreSQL): never kept
+    assert cache.get(db, compute) == [{"n": 3}]
+    assert cache.get(db, compute) == [{"n": 4}]
+
+
+@BOTH
+def test_the_write_count_moves_after_a_commit_only(client, database_url):
+    database = client.app.state.db
+    before = database.writes()
+    if database_url is not None:
+        assert before is None
+        return
+    with database.engine.connect() as conn:
+        conn.execute(select(Student.id)).all()
+    assert database.writes() == before
+    with database.engine.begin() as conn:
+        conn.execute(insert(Student).values(id="w1", name="W", token_hash="h" * 64))
+        assert database.writes() == before          # not before the commit
+    assert database.writes() == before + 1
