@@ -41,21 +41,42 @@ class Adam:
         """One descent step along ``grad`` (the gradient of the loss to minimise)."""
         b1, b2 = self.betas
         self.t += 1
+        # torch: p −= lr/(1 − β₁ᵗ) · m₁ / (√v₂ / √(1 − β₂ᵗ) + eps) with m₁ = (1 − β₁)·m and
+        # v₂ = (1 − β₂)·v, i.e. p −= lr (1 − β₁)/((1 − β₁ᵗ) k) · m / (√v + eps/k),
+        # k = √((1 − β₂)/(1 − β₂ᵗ))
+        k = math.sqrt((1 - b2) / (1 - b2 ** self.t))
+        rate, eps = self.lr * (1 - b1) / ((1 - b1 ** self.t) * k), self.eps / k
         m, v, tmp = self.m, self.v, self._tmp
+        if len(m) <= SMALL and m.dtype == np.float64:
+            self._step_floats(grad, b1, b2, rate, eps)
+            return
         m *= b1
         m += grad                       # m = Σ β₁ᵏ g: the first moment / (1 − β₁)
         np.multiply(grad, grad, out=tmp)
         v *= b2
         v += tmp                        # v = Σ β₂ᵏ g²: the second moment / (1 − β₂)
-        # torch: p −= lr/(1 − β₁ᵗ) · m₁ / (√v₂ / √(1 − β₂ᵗ) + eps) with m₁ = (1 − β₁)·m and
-        # v₂ = (1 − β₂)·v, i.e. p −= lr (1 − β₁)/((1 − β₁ᵗ) k) · m / (√v + eps/k),
-        # k = √((1 − β₂)/(1 − β₂ᵗ))
-        k = math.sqrt((1 - b2) / (1 - b2 ** self.t))
         np.sqrt(v, out=tmp)
-        tmp += self.eps / k
+        tmp += eps
         np.divide(m, tmp, out=tmp)
-        tmp *= self.lr * (1 - b1) / ((1 - b1 ** self.t) * k)
+        tmp *= rate
         self.params -= tmp
+
+    def _step_floats(self, grad: np.ndarray, b1: float, b2: float, rate: float,
+                     eps: float) -> None:
+        """``step``'s arithmetic, the same operations in the same order, on Python floats: for
+        a few parameters (the policy's three) numpy's cost per call is all there is."""
+        m, v, p = [], [], []
+        for g, m0, v0, p0 in zip(np.asarray(grad).tolist(), self.m.tolist(), self.v.tolist(),
+                                 self.params.tolist()):
+            m1, v1 = m0 * b1 + g, v0 * b2 + g * g
+            m.append(m1)
+            v.append(v1)
+            p.append(p0 - m1 / (math.sqrt(v1) + eps) * rate)
+        self.m[:], self.v[:], self.params[:] = m, v, p
+
+
+#: up to this many (float64) parameters, Adam steps on Python floats
+SMALL = 8
 
 
 # ---- the discriminator ------------------------------------------------------------------------
@@ -321,33 +342,55 @@ def returns_to_go(r: np.ndarray, gamma: float) -> np.ndarray:
 def clipped_objective(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, adv: np.ndarray,
                       old_log_prob: np.ndarray, clip_coef: float) -> tuple[float, np.ndarray]:
     """PPO's surrogate mean(min(ρ·A, clip(ρ, 1 ± ε)·A)), ρ = π(a|s) / π_old(a|s), on flat
-    arrays (N,), and its gradient with respect to ``policy.params``. Where the clipped term is
-    the smaller one ρ is outside the clip range, so that sample contributes no gradient."""
-    # log_prob_grad's arithmetic, written out so that each epoch makes few array operations
-    theta0, theta1, log_sigma = policy.params.tolist()
-    inv_sigma = math.exp(-log_sigma)
-    u = theta1 * s
-    u += theta0
-    np.subtract(a, u, out=u)
-    u *= inv_sigma                                                    # (a − μ)/σ
-    u2 = u * u
-    log_ratio = u2 * -0.5
-    log_ratio -= old_log_prob
-    log_ratio -= log_sigma + LOG_SQRT_2PI                             # log π − log π_old
-    ratio = np.exp(log_ratio, out=log_ratio)
-    plain = ratio * adv
-    clipped = np.minimum(ratio, 1 + clip_coef, out=ratio)
-    np.maximum(clipped, 1 - clip_coef, out=clipped)
-    clipped *= adv
-    # ∂ min(·) / ∂ρ · ρ = A·ρ where the plain term is the smaller, else 0
-    w = np.where(plain <= clipped, plain, 0.0)
-    objective = float(np.add.reduce(np.minimum(plain, clipped, out=clipped)))
-    # ∂ log π / ∂(θ₀, θ₁, log σ) = (u/σ, u·s/σ, u² − 1): the gradient is w's weighted sums
-    wu = w * u
-    n = len(adv)
-    grad = np.array([float(np.add.reduce(wu)) * inv_sigma, float(wu @ s) * inv_sigma,
-                     float(w @ u2) - float(np.add.reduce(w))])
-    return objective / n, grad / n
+    arrays (N,), and its gradient with respect to ``policy.params``."""
+    return ClippedObjective(s, a, adv, old_log_prob, clip_coef)(policy)
+
+
+class ClippedObjective:
+    """``clipped_objective`` on one batch, with what its epochs share worked out once.
+
+    min(ρA, clip(ρ)A) = |A|·min(σ_A ρ, c) with σ_A = sign(A) and c = 1 + ε where A > 0, else
+    −(1 − ε): the clip that binds depends only on A's sign. The plain term is the smaller
+    (so the sample's gradient is A·ρ·∇log π, else 0: ρ is outside the clip range) exactly
+    where σ_A ρ ≤ c."""
+
+    def __init__(self, s: np.ndarray, a: np.ndarray, adv: np.ndarray, old_log_prob: np.ndarray,
+                 clip_coef: float):
+        s, a, adv = (np.asarray(x, dtype=np.float64) for x in (s, a, adv))
+        n = len(adv)
+        self.sa = np.stack([np.ones(n), s, a])                # u = (a − θ₀ − θ₁s)/σ = c · sa
+        self.s = s
+        positive = adv > 0
+        self.sign = np.where(positive, 1.0, -1.0)
+        self.cap = np.where(positive, 1 + clip_coef, -(1 - clip_coef))
+        self.abs_adv = np.abs(adv)
+        self.base = -(np.asarray(old_log_prob, dtype=np.float64) + LOG_SQRT_2PI)
+        self.jac = np.empty((3, n))                           # rows u, u·s, u² − 1
+        self.tmp = np.empty(n)
+        self.n = n
+
+    def __call__(self, policy: GaussianPolicy) -> tuple[float, np.ndarray]:
+        theta0, theta1, log_sigma = policy.params.tolist()
+        inv_sigma = math.exp(-log_sigma)
+        jac, tmp = self.jac, self.tmp
+        u = np.matmul((-theta0 * inv_sigma, -theta1 * inv_sigma, inv_sigma), self.sa, out=jac[0])
+        np.multiply(u, self.s, out=jac[1])
+        u2 = np.multiply(u, u, out=jac[2])
+        # ρ = exp(log π − log π_old) = exp(−u²/2 − log π_old − log √(2π)) / σ
+        np.multiply(u2, -0.5, out=tmp)
+        tmp += self.base
+        ratio = np.exp(tmp, out=tmp)
+        ratio *= inv_sigma
+        q = np.multiply(ratio, self.sign, out=ratio)         # σ_A ρ
+        inside = q <= self.cap
+        objective = float(self.abs_adv @ np.minimum(q, self.cap))
+        q *= self.abs_adv                                     # = A·ρ
+        q *= inside                                           # w: A·ρ where it is inside
+        u2 -= 1.0
+        # ∂ log π / ∂(θ₀, θ₁, log σ) = (u/σ, u·s/σ, u² − 1): the gradient is w's weighted sums
+        g0, g1, g2 = (jac @ q).tolist()
+        n = self.n
+        return objective / n, np.array([g0 * inv_sigma / n, g1 * inv_sigma / n, g2 / n])
 
 
 def policy_gradient_step(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, r: np.ndarray,
@@ -362,11 +405,12 @@ def policy_gradient_step(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, r
         return 0.0  # a reward that never varies says nothing; round-off must not steer Adam
     adv = (adv / adv.std()).ravel()
     s, a = s.ravel(), a.ravel()
-    old = policy.log_prob(s, a)
+    surrogate = ClippedObjective(s, a, adv, policy.log_prob(s, a), cfg.clip_coef)
     objective = 0.0
     for _ in range(cfg.epochs):
-        objective, grad = clipped_objective(policy, s, a, adv, old, cfg.clip_coef)
-        policy.opt.step(-grad)   # ascend the objective
+        objective, grad = surrogate(policy)
+        grad *= -1.0
+        policy.opt.step(grad)   # ascend the objective
     return objective
 
 
