@@ -19,6 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+# the definition ``mlp_init`` draws as (tests/sims/test_gail_init.py holds them equal): a change
+# to it changes this sim, so it stays among the sim's sources
+from .nets import mlp  # noqa: F401
+
 
 # ---- the optimiser ----------------------------------------------------------------------------
 
@@ -134,7 +138,7 @@ class Discriminator:
         """The work arrays for passes over n pairs, kept per n (a live round uses three sizes)."""
         work = self._work.get(n)
         if work is None:
-            work = self._work[n] = _Work(self.shapes, n)
+            work = self._work[n] = _Work(self._blocks, self._grad_blocks, n)
         return work
 
     def _load(self, work: _Work, *zs: np.ndarray) -> None:
@@ -148,26 +152,23 @@ class Discriminator:
     def _forward(self, work: _Work) -> np.ndarray:
         """The logits (1, N) of the pairs loaded into ``work``; every layer's output stays
         in ``work.inputs`` for the backward pass."""
-        last = len(self._blocks) - 1
-        for i, B in enumerate(self._blocks):
-            if i < last:
-                h = work.inputs[i + 1][:-1]
-                np.matmul(B.T, work.inputs[i], out=h)
-                np.tanh(h, out=h)
-            else:
-                np.matmul(B.T, work.inputs[i], out=work.logit)
-        return work.logit
+        for BT, x, h in work.hidden:
+            np.matmul(BT, x, out=h)
+            np.tanh(h, out=h)
+        BT, x, logit = work.head
+        return np.matmul(BT, x, out=logit)
 
     def _backward(self, work: _Work, g: np.ndarray) -> np.ndarray:
         """The gradient (``self._grad``, overwritten next call) of a loss whose gradient with
-        respect to the logits is g (1, N), after ``_forward`` on the same work arrays."""
-        for i in range(len(self._blocks) - 1, -1, -1):               # inputs[i]: layer i's input
-            np.matmul(work.inputs[i], g.T, out=self._grad_blocks[i])  # [W; b] at once
-            if i:
+        respect to the logits is g = ``work.g`` (1, N), after ``_forward`` on the same work
+        arrays."""
+        assert g is work.g
+        for x, gT, grad, through in work.down:        # from the head down; x: the layer's input
+            np.matmul(x, gT, out=grad)                # [W; b] at once
+            if through is not None:
                 # back through W (a broadcast when g has one row: numpy's k = 1 matmul is
                 # slow), then through tanh: tanh' = 1 − tanh²
-                W, back, d_tanh = self._blocks[i][:-1], work.back[i], work.d_tanh[i]
-                h = work.inputs[i][:-1]
+                W, g, back, d_tanh, h = through
                 if len(g) == 1:
                     np.multiply(W, g, out=back)
                 else:
@@ -175,7 +176,6 @@ class Discriminator:
                 np.multiply(h, h, out=d_tanh)
                 np.subtract(1.0, d_tanh, out=d_tanh)
                 back *= d_tanh
-                g = back
         return self._grad
 
     def logits(self, z: np.ndarray) -> np.ndarray:
@@ -244,15 +244,31 @@ def mlp_init(shapes: list[tuple[int, int]], seed: int) -> list[np.ndarray]:
 
 class _Work:
     """A discriminator's work arrays for passes over n pairs: each layer's input (d_in + 1, n)
-    whose last row is ones, the logits and their gradient, and per layer the backward pass's
-    buffers (layer 0's go unused: nothing flows back into the pairs)."""
+    whose last row is ones, the logits and their gradient, and per layer above the first the
+    backward pass's buffers; and the passes' operands, in order, as views of these arrays and
+    of the weight and gradient blocks (views made once, not every step)."""
 
-    def __init__(self, shapes: list[tuple[int, int]], n: int):
-        self.inputs = [np.ones((i + 1, n), np.float32) for i, _ in shapes]
+    def __init__(self, blocks: list[np.ndarray], grad_blocks: list[np.ndarray], n: int):
+        self.inputs = [np.ones((B.shape[0], n), np.float32) for B in blocks]
         self.logit = np.empty((1, n), np.float32)
         self.g = np.empty((1, n), np.float32)
-        self.back = [np.empty((i, n), np.float32) for i, _ in shapes]
-        self.d_tanh = [np.empty((i, n), np.float32) for i, _ in shapes]
+        last = len(blocks) - 1
+        #: forward: (Bᵀ, the layer's input, its output) of each tanh layer, then of the head
+        self.hidden = [(blocks[i].T, self.inputs[i], self.inputs[i + 1][:-1]) for i in range(last)]
+        self.head = (blocks[last].T, self.inputs[last], self.logit)
+        #: backward, from the head down: (the layer's input, its output's gradient transposed,
+        #: its block's gradient, and above the first layer what the gradient flows back
+        #: through: (W, the output's gradient, the input's gradient, tanh' buffer, the input))
+        self.down: list[tuple] = []
+        g = self.g
+        for i in range(last, -1, -1):
+            through = None
+            if i:
+                back = np.empty((blocks[i].shape[0] - 1, n), np.float32)
+                through = (blocks[i][:-1], g, back, np.empty_like(back), self.inputs[i][:-1])
+            self.down.append((self.inputs[i], g.T, grad_blocks[i], through))
+            if i:
+                g = back
 
 
 def _bce_grad(logit: np.ndarray, signs: np.ndarray, out: np.ndarray) -> np.ndarray:
