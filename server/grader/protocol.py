@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import threading
 from typing import Any
 
 import numpy as np
@@ -347,25 +348,38 @@ class _Arrays:
         return np.frombuffer(raw, wire).astype(_NATIVE_OF[dtype]).reshape(tree["shape"])
 
 
+class _Encoder(threading.local):
+    """One JSON encoder per thread, whose fallback moves each array's bytes to the message's
+    attachments (made once: building an encoder costs more than encoding a small reply)."""
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+        self.size = 0
+        self.json = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False,
+                                     default=self._attach)
+
+    def _attach(self, o: Any) -> int:
+        if not isinstance(o, _Raw):
+            raise TypeError(f"{type(o).__name__} is not JSON serializable")
+        self.parts.append(o.data)
+        self.size += len(o.data)
+        return self.size - len(o.data)
+
+
+_encoder = _Encoder()
+
+
 def encode(tree: Any, base: int = 0) -> tuple[bytes, list[bytes]]:
     """An already converted tree as its JSON and its arrays' bytes, in order; the offsets
     written start at ``base`` (a message whose attachments follow others')."""
-    parts: list[bytes] = []
-    size = base
-
-    def attach(o: Any) -> int:
-        nonlocal size
-        if not isinstance(o, _Raw):
-            raise TypeError(f"{type(o).__name__} is not JSON serializable")
-        parts.append(o.data)
-        size += len(o.data)
-        return size - len(o.data)
-
-    encoder = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, default=attach)
+    enc = _encoder
+    enc.parts, enc.size = [], base
     try:
-        return encoder.encode(tree).encode("utf-8", "surrogatepass"), parts
+        return enc.json.encode(tree).encode("utf-8", "surrogatepass"), enc.parts
     except (ValueError, TypeError, RecursionError) as e:
         raise ProtocolError(f"cannot encode: {e}") from None
+    finally:
+        enc.parts = []
 
 
 def frame_body(head: bytes, parts: list[bytes]) -> bytes:

@@ -195,6 +195,30 @@ def test_forged_array_with_object_dtype_is_bad_output(grader):
     assert e.kind == "bad_output"
 
 
+@pytest.mark.parametrize("value,attached", [
+    ('{"__ndarray__": 8, "dtype": "float64", "shape": [1]}', "b'\\0' * 8"),       # past the end
+    ('[{"__ndarray__": 0, "dtype": "float64", "shape": [1]}] * 3', "b'\\0' * 8"),  # reread
+    ('{"__ndarray__": 0, "dtype": "bool", "shape": [2]}', "b'\\1\\7'"),         # a bool of 7
+    ('{"__ndarray__": -8, "dtype": "float64", "shape": [1]}', "b'\\0' * 16"),
+])
+def test_forged_array_attachments_are_bad_output(grader, value, attached):
+    # the reply's JSON names bytes its attachments do not hold (or holds once): refused
+    e = refused(grader, code(f"""
+        import os, json, struct
+        def f():
+            body = json.dumps({{"ok": True, "value": {value}}}).encode() + b"\\0" + {attached}
+            os.write(4, struct.pack(">I", len(body)) + body)
+            import time; time.sleep(0.5)
+    """))
+    assert e.kind == "bad_output"
+
+
+def test_an_array_reply_decodes_only_what_it_sent(grader):
+    # a genuine array reply: its bytes, exactly, and nothing more
+    v = run(grader, "import numpy as np\ndef f():\n    return np.arange(5.0), np.array([True, False])\n")
+    assert v[0].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0] and v[1].tolist() == [True, False]
+
+
 def test_deeply_nested_return_is_bad_output(grader):
     e = refused(grader, "def f():\n    x = []\n    for _ in range(100):\n        x = [x]\n    return x\n")
     assert e.kind == "bad_output"
