@@ -4,48 +4,50 @@ from __future__ import annotations
 import threading
 from collections import defaultdict
 from datetime import datetime, timezone
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable, TypeVar
 
-from sqlalchemy import Connection, String, case, cast, func, select
+from sqlalchemy import Connection, String, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from .. import content
 from ..db import ChapterVisit, Database, QuizAttempt, SimRun, Student, Submission
 
-
-def first_attempts(db: Session):
-    """``(student_id, quiz_id, choice, correct)`` of every student's first attempt per quiz."""
-    first = (select(func.min(QuizAttempt.id).label("id"))
-             .group_by(QuizAttempt.student_id, QuizAttempt.quiz_id).subquery())
-    return db.execute(select(QuizAttempt.student_id, QuizAttempt.quiz_id, QuizAttempt.choice,
-                             QuizAttempt.correct)
-                      .join(first, first.c.id == QuizAttempt.id)).all()
+T = TypeVar("T")
 
 
-def _utc(moment: datetime | None) -> datetime | None:
-    """Times are stored in UTC; SQLite hands them back without their offset."""
+def _utc(moment: datetime | str | None) -> datetime | None:
+    """A stored time with its UTC offset. SQLite hands it back as text without one (read as
+    text here: ``fromisoformat`` costs a fraction of the type's own parsing), PostgreSQL as a
+    datetime."""
+    if isinstance(moment, str):
+        moment = datetime.fromisoformat(moment)
     if moment is None or moment.tzinfo is not None:
         return moment
     return moment.replace(tzinfo=timezone.utc)
 
 
+def _raw(column):  # noqa: ANN001, ANN202 - a column expression
+    """``column`` as the driver gives it (no conversion of each value by its type)."""
+    return type_coerce(column, String)
+
+
 # built once: the dashboard polls these every few seconds
-_STUDENTS = select(Student.id, Student.name, Student.email, Student.created_at,
-                   Student.join_hash, Student.joined_at).order_by(Student.created_at, Student.id)
+_STUDENTS = select(Student.id, Student.name, Student.email, _raw(Student.created_at),
+                   Student.join_hash, _raw(Student.joined_at)) \
+    .order_by(Student.created_at, Student.id)
 # a student's chapters as one text ("0,3,4"): a tenth of the rows to fetch
 _VISITS = select(ChapterVisit.student_id,
                  func.aggregate_strings(cast(ChapterVisit.chapter_id, String), ",")) \
     .group_by(ChapterVisit.student_id)
 _RUNS = select(SimRun.student_id, SimRun.sim_id, SimRun.runs)
-# one statement, so one consistent snapshot while students keep answering
-_AGG = (select(QuizAttempt.student_id, QuizAttempt.quiz_id, func.count().label("n"),
-               func.max(case((QuizAttempt.correct, 1), else_=0)).label("ever"),
-               func.min(QuizAttempt.id).label("first_id"))
-        .group_by(QuizAttempt.student_id, QuizAttempt.quiz_id).subquery())
-_QUIZZES = select(_AGG.c.student_id, _AGG.c.quiz_id, _AGG.c.n, _AGG.c.ever, QuizAttempt.choice,
-                  QuizAttempt.correct).join(QuizAttempt, QuizAttempt.id == _AGG.c.first_id)
+# every attempt in the order given (the first of a student's quiz comes first): one statement,
+# so one consistent snapshot while students keep answering, and no join to find the first
+_ATTEMPTS = select(QuizAttempt.student_id, QuizAttempt.quiz_id, QuizAttempt.choice,
+                   QuizAttempt.correct).order_by(QuizAttempt.student_id, QuizAttempt.quiz_id,
+                                                 QuizAttempt.id)
 _LABS = select(Submission.student_id, Submission.lab_id, func.count(), func.max(Submission.score),
-               func.max(Submission.created_at)).group_by(Submission.student_id, Submission.lab_id)
+               _raw(func.max(Submission.created_at))) \
+    .group_by(Submission.student_id, Submission.lab_id)
 
 
 def stored_progress(conn: Connection) -> list[dict]:
@@ -59,9 +61,17 @@ def stored_progress(conn: Connection) -> list[dict]:
         else:
             got_runs[sim] = n
     quizzes: dict[str, dict[str, dict]] = defaultdict(dict)
-    for sid, quiz, n, ever, choice, correct in conn.execute(_QUIZZES):
-        quizzes[sid][quiz] = {"attempts": n, "correct": bool(ever), "first_choice": choice,
-                              "first_correct": bool(correct)}
+    for sid, quiz, choice, correct in conn.execute(_ATTEMPTS):
+        marks = quizzes[sid]
+        mark = marks.get(quiz)
+        if mark is None:
+            correct = bool(correct)
+            marks[quiz] = {"attempts": 1, "correct": correct, "first_choice": choice,
+                           "first_correct": correct}
+        else:
+            mark["attempts"] += 1
+            if correct:
+                mark["correct"] = True
     labs: dict[str, dict[str, dict]] = defaultdict(dict)
     for sid, lab, n, best, last in conn.execute(_LABS):
         labs[sid][lab] = {"submissions": n, "best": float(best), "last_at": _utc(last)}
@@ -90,30 +100,31 @@ def with_unwritten(progress: list[dict], unwritten: Iterable[tuple[str, int]]) -
 
 
 class ProgressCache:
-    """The stored progress of the class, kept while the database's :meth:`~server.db.Database.
-    writes` count stands still: a dashboard polled by several tabs, and the gradebook read
-    right after the roster, cost one set of statements until something is written. No cache
-    where the count is unknown (PostgreSQL: other processes write too)."""
+    """What the dashboard reads of the class (``key``: the progress, the item analysis, the
+    gradebooks), each kept while the database's :meth:`~server.db.Database.writes` count
+    stands still: a dashboard polled by several tabs, and the gradebook read right after the
+    roster, cost one set of statements until something is written. Nothing is kept where the
+    count is unknown (PostgreSQL: other processes write too)."""
 
     def __init__(self) -> None:
-        self._entry: tuple[int, list[dict]] | None = None
-        self._lock = threading.Lock()
+        self._entries: dict[str, tuple[int, Any]] = {}
+        self._lock = threading.RLock()   # a value may be made of another (the gradebook)
 
-    def get(self, database: Database, compute: Callable[[], list[dict]]) -> list[dict]:
-        """The cached progress, or ``compute()`` (kept when the count is known)."""
+    def get(self, database: Database, compute: Callable[[], T], key: str = "progress") -> T:
+        """The kept value of ``key``, or ``compute()`` (kept when the count is known)."""
         count = database.writes()        # taken before the statements: see Database.writes
-        entry = self._entry
+        entry = self._entries.get(key)
         if count is not None and entry is not None and entry[0] == count:
             return entry[1]
         with self._lock:                 # one computation at a time; a second caller reuses it
-            entry = self._entry
+            count = database.writes()
+            entry = self._entries.get(key)
             if count is not None and entry is not None and entry[0] == count:
                 return entry[1]
-            count = database.writes()
-            progress = compute()
+            value = compute()
             if count is not None:
-                self._entry = (count, progress)
-            return progress
+                self._entries[key] = (count, value)
+            return value
 
 
 def progress_cache(state) -> ProgressCache:  # noqa: ANN001 - the app's state
@@ -132,6 +143,7 @@ def class_progress(db: Session, unwritten_visits: Iterable[tuple[str, int]] = ()
     ``cache`` (and its ``database``) the stored part may be a list other callers share: read
     it, do not change it."""
     unwritten = list(unwritten_visits)
+
     def compute() -> list[dict]:
         return stored_progress(db.connection())
     stored = cache.get(database, compute) if cache is not None and database is not None \
@@ -139,10 +151,30 @@ def class_progress(db: Session, unwritten_visits: Iterable[tuple[str, int]] = ()
     return with_unwritten(stored, unwritten)
 
 
-def item_analysis(db: Session) -> list[dict]:
-    """Per quiz: how the first attempts split over the choices, with the key."""
+def first_choices(conn: Connection) -> list[tuple[str, int]]:
+    """``(quiz_id, choice)`` of every student's first attempt at each quiz."""
+    out: list[tuple[str, int]] = []
+    last = None
+    for sid, quiz, choice, _ in conn.execute(_ATTEMPTS):
+        if (sid, quiz) != last:          # the first row of a student's quiz: its first attempt
+            last = (sid, quiz)
+            out.append((quiz, choice))
+    return out
+
+
+def item_analysis(db: Session, cache: ProgressCache | None = None,
+                  database: Database | None = None) -> list[dict]:
+    """Per quiz: how the first attempts split over the choices, with the key (kept in
+    ``cache`` while nothing is written, like :func:`class_progress`)."""
+    def compute() -> list[dict]:
+        return _items(first_choices(db.connection()))
+    return cache.get(database, compute, "items") if cache is not None and database is not None \
+        else compute()
+
+
+def _items(firsts: list[tuple[str, int]]) -> list[dict]:
     counts: dict[str, list[int]] = {q.id: [0] * len(q.choices) for q in content.quizzes()}
-    for _, quiz, choice, _ in first_attempts(db):
+    for quiz, choice in firsts:
         if quiz in counts and 0 <= choice < len(counts[quiz]):
             counts[quiz][choice] += 1
     out = []

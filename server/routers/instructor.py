@@ -225,9 +225,9 @@ class QuizItems(BaseModel):
 
 
 @router.get("/quizzes", response_model=list[QuizItems])
-def quizzes(db: Session = Depends(get_db)) -> list[dict]:
+def quizzes(request: Request, db: Session = Depends(get_db)) -> list[dict]:
     """Item analysis: per quiz, how the students' first attempts split over the choices."""
-    return item_analysis(db)
+    return item_analysis(db, progress_cache(request.app.state), request.app.state.db)
 
 
 # ---- submissions and regrade ----------------------------------------------------------------
@@ -442,8 +442,12 @@ def gradebook_csv(request: Request, format: Literal["plain", "canvas"] = "plain"
     """One row per student: id, name, email, each quiz (1 if the first attempt was right),
     each lab's best score, total. ``?format=canvas`` writes Canvas's import columns."""
     state = request.app.state
-    progress = class_progress(db, (), progress_cache(state), state.db)
-    text = gradebook.canvas(progress) if format == "canvas" else gradebook.plain(progress)
+    cache = progress_cache(state)
+
+    def write() -> str:
+        progress = class_progress(db, (), cache, state.db)
+        return gradebook.canvas(progress) if format == "canvas" else gradebook.plain(progress)
+    text = cache.get(state.db, write, f"gradebook-{format}")
     name = "gradebook-canvas.csv" if format == "canvas" else "gradebook.csv"
     return Response(text.encode("utf-8"), media_type="text/csv; charset=utf-8",
                     headers={"Content-Disposition": f'attachment; filename="{name}"',

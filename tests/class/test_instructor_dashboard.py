@@ -5,11 +5,13 @@ cheaper statements, the cache kept between writes and the JSON written without t
 must never show a stale or different dashboard."""
 from __future__ import annotations
 
+import json
 import random
 from collections import defaultdict
 from datetime import datetime, timedelta, timezone
 
 import pytest
+from pydantic import TypeAdapter
 from sqlalchemy import case, event, func, insert, select, update
 
 from server import content
@@ -19,7 +21,7 @@ from server.instructor import gradebook
 from server.instructor.progress import ProgressCache
 from server.labs.registry import registry
 from server.routers.chapters import visit_recorder
-from server.routers.instructor import Roster, _labs
+from server.routers.instructor import QuizItems, Roster, _labs
 from tests.labs.conftest import source
 
 #: SQLite and PostgreSQL (the cache is kept on one, not on the other)
@@ -84,6 +86,37 @@ def reference_students_json(client) -> bytes:
     return model.model_dump_json().encode()
 
 
+def reference_items_json(client) -> bytes:
+    """What ``GET /api/instructor/quizzes`` answered: per quiz the first attempts' choices,
+    each first attempt found by a join on its id."""
+    with client.app.state.db.session() as db:
+        first = (select(func.min(QuizAttempt.id).label("id"))
+                 .group_by(QuizAttempt.student_id, QuizAttempt.quiz_id).subquery())
+        firsts = db.execute(select(QuizAttempt.quiz_id, QuizAttempt.choice)
+                            .join(first, first.c.id == QuizAttempt.id)).all()
+    counts = {q.id: [0] * len(q.choices) for q in content.quizzes()}
+    for quiz, choice in firsts:
+        if quiz in counts and 0 <= choice < len(counts[quiz]):
+            counts[quiz][choice] += 1
+    out = []
+    for q in content.quizzes():
+        c, n = counts[q.id], sum(counts[q.id])
+        out.append({"id": q.id, "chapter": q.chapter, "question": q.question,
+                    "choices": list(q.choices), "answer": q.answer, "first_attempts": n,
+                    "counts": c, "shares": [round(x / n, 4) if n else 0.0 for x in c],
+                    "correct_share": round(c[q.answer] / n, 4) if n else 0.0})
+    items = TypeAdapter(list[QuizItems])
+    return items.dump_json(items.validate_python(out))
+
+
+def same_json(got: bytes, want: bytes, database_url) -> None:
+    """Equal JSON; on SQLite byte for byte. (PostgreSQL grouped a student's quizzes in no
+    particular order, so there only the key order of an object may differ.)"""
+    assert json.loads(got) == json.loads(want)
+    if database_url is None:
+        assert got == want
+
+
 def reference_gradebook(client, fmt: str) -> str:
     with client.app.state.db.session() as db:
         progress = reference_progress(db)
@@ -91,10 +124,14 @@ def reference_gradebook(client, fmt: str) -> str:
 
 
 def assert_dashboard_is_the_definition(client) -> None:
+    url = client.app.state.settings.database_url
     for _ in range(2):                   # the second read may come from the cache
         r = client.get("/api/instructor/students", headers=INSTRUCTOR)
         assert r.status_code == 200 and r.headers["content-type"] == "application/json"
-        assert r.content == reference_students_json(client)
+        same_json(r.content, reference_students_json(client), url)
+        r = client.get("/api/instructor/quizzes", headers=INSTRUCTOR)
+        assert r.status_code == 200
+        same_json(r.content, reference_items_json(client), url)
         for fmt in ("plain", "canvas"):
             r = client.get(f"/api/instructor/gradebook.csv?format={fmt}", headers=INSTRUCTOR)
             assert r.status_code == 200
@@ -198,15 +235,18 @@ def count_statements(client):
 @BOTH
 def test_the_progress_is_read_again_only_after_a_write(client, database_url):
     cls = seed_class(client, 5)
-    client.get("/api/instructor/students", headers=INSTRUCTOR)
+    paths = ("/api/instructor/students", "/api/instructor/gradebook.csv",
+             "/api/instructor/gradebook.csv?format=canvas", "/api/instructor/quizzes")
+    for path in paths:
+        client.get(path, headers=INSTRUCTOR)
     seen = count_statements(client)
-    for path in ("/api/instructor/students", "/api/instructor/gradebook.csv"):
+    for path in paths:
         assert client.get(path, headers=INSTRUCTOR).status_code == 200
     reads = [s for s in seen if "quiz_attempts" in s]
     if database_url is None:             # SQLite: this process writes alone; kept
         assert reads == []
     else:                                # PostgreSQL: other processes write too; never kept
-        assert len(reads) == 2
+        assert len(reads) == len(paths)
     seen.clear()
     r = client.post("/api/quizzes/q0/answers", json={"choice": 0}, headers=cls[0]["headers"])
     assert r.status_code == 200
