@@ -16,6 +16,15 @@ def sim(make_sim):
     return make_sim("denoise")
 
 
+def _frame(sim, x, ts: list[int], k: int, batch: int, sampler: str, tally: dict) -> dict:
+    landed = k >= len(ts)
+    return {"candidates": np.round(x[:, 0], 4).tolist(), "step": k, "steps": len(ts),
+            "t": -1 if landed else ts[k],
+            "noise_level": 0.0 if landed else round(
+                math.sqrt(1 - float(sim.schedule.alphas_cumprod[ts[k]])), 4),
+            "landed": landed, "batch": batch, "sampler": sampler, "tally": dict(tally)}
+
+
 def reference_frames(sim, seed: int, params_by_batch: list[dict]):
     """The episode's frames as ``ddpm.denoise_step`` draws it: the frame after reset, then one
     per step; batch b uses ``params_by_batch[b]`` (what the sliders say when it drops)."""
@@ -24,17 +33,7 @@ def reference_frames(sim, seed: int, params_by_batch: list[dict]):
     for b, p in enumerate(params_by_batch):
         ts = [int(t) for t in sim.schedule.set_timesteps(p["steps"])]
         x = rng.standard_normal((p["count"], 1))
-
-        def frame(k):
-            landed = k >= len(ts)
-            return {"candidates": np.round(x[:, 0], 4).tolist(), "step": k, "steps": len(ts),
-                    "t": -1 if landed else ts[k],
-                    "noise_level": 0.0 if landed else round(
-                        math.sqrt(1 - float(sim.schedule.alphas_cumprod[ts[k]])), 4),
-                    "landed": landed, "batch": b + 1, "sampler": p["sampler"],
-                    "tally": dict(tally)}
-
-        yield frame(0)
+        yield _frame(sim, x, ts, 0, b + 1, p["sampler"], tally)
         for k, t in enumerate(ts):
             prev_t = ts[k + 1] if k + 1 < len(ts) else -1
             x = ddpm.denoise_step(sim.net, sim.schedule, x, t, prev_t, None, p["sampler"], rng)
@@ -42,9 +41,9 @@ def reference_frames(sim, seed: int, params_by_batch: list[dict]):
                 for key, v in landing_counts(x[:, 0]).items():
                     tally[key] += v
                 tally["total"] += len(x)
-            yield frame(k + 1)
+            yield _frame(sim, x, ts, k + 1, b + 1, p["sampler"], tally)
         for _ in range(HOLD_FRAMES - 1):             # the landed batch rests ...
-            yield frame(len(ts))
+            yield _frame(sim, x, ts, len(ts), b + 1, p["sampler"], tally)
         # ... and the step after the rest is the next batch's first frame
 
 
