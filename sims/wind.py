@@ -282,7 +282,7 @@ class Student:
         linear = len(Ws) == 1 and Ws[0].shape[1] == 1
         self._w = Ws[0][:, 0].copy() if linear else None
         self._b = float(bs[0][0]) if linear else 0.0
-        self._scale = CHANNEL_SCALE[:channels]
+        self._scale, self._u_scale = CHANNEL_SCALE[:channels], float(CHANNEL_SCALE[U_PREV])
 
     def features(self, history: np.ndarray) -> np.ndarray:
         return history_features(history, self.window, self.channels)
@@ -301,10 +301,11 @@ class Student:
         return self.teacher.act(history[:, -1, :2], w_hat), w_hat
 
     def estimate_one(self, history: np.ndarray) -> float:
-        """``estimate`` of one robot's history (1, K, 3) as a float (a linear module only)."""
-        assert self._w is not None
+        """``estimate`` of one robot's history (1, K, 3), as a float."""
+        if self._w is None:
+            return float(self.estimate(history[:1])[0])
         f = history[0, -self.window:, :self.channels] / self._scale
-        return (float(np.dot(f.ravel(), self._w)) + self._b) * 2.0   # CHANNEL_SCALE[U_PREV]
+        return (float(np.dot(f.ravel(), self._w)) + self._b) * self._u_scale
 
 
 # ---- training ----------------------------------------------------------------------------------

@@ -67,3 +67,15 @@ def test_one_robots_action_and_estimate_equal_the_batch_path(sim, student):
         assert np.array_equal(w_hat, ref_w) and np.array_equal(u, ref_u)
         assert w_hat.shape == u.shape == (1,)
         assert s.estimate_one(h) == ref_w[0]
+
+
+def test_a_deeper_module_takes_the_array_path_for_one_robot_too(sim):
+    """A module that is not a single linear layer has no dot-product shortcut: one robot's
+    estimate and action are the array path's."""
+    from sims.learn.nets import mlp, to_weights
+    s = wind.Student(to_weights(mlp(2, 1, hidden=8, layers=1, seed=3)), sim.teacher, 1, 2)
+    h = np.random.default_rng(1).standard_normal((1, sim.cfg.history, 3))
+    ref_w = s.estimate(h)
+    u, w_hat = s.act(h)
+    assert np.array_equal(w_hat, ref_w) and s.estimate_one(h) == ref_w[0]
+    assert np.array_equal(u, sim.teacher.act(h[:, -1, :2], ref_w))
