@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy import Connection, bindparam, func, insert, select, update
+from sqlalchemy import Connection, Table, bindparam, func, insert, select, update
 from starlette.concurrency import run_in_threadpool
 
 from .. import content
@@ -42,6 +42,11 @@ async def register_limit(request: Request) -> None:
 
 _ROSTER = select(Student.id, Student.name, Student.join_hash, Student.joined_at) \
     .where(Student.join_hash == bindparam("digest"))
+# on the table, not the model: a registration then costs no ORM bulk-statement work (a third of
+# a millisecond of CPU each, for a class registering together)
+_STUDENTS: Table = Student.__table__  # type: ignore[assignment]
+_NEW_STUDENT = insert(_STUDENTS)
+_CLAIM = update(_STUDENTS).where(_STUDENTS.c.id == bindparam("sid"))
 
 
 @router.post("/students", status_code=201, response_model=Created,
@@ -74,8 +79,8 @@ def _register(request: Request, name: str, code: str) -> dict:
             roster = conn.execute(_ROSTER, {"digest": digest}).first()
             if roster is not None and hmac.compare_digest(roster.join_hash or "", digest):
                 token = new_token()
-                conn.execute(update(Student).where(Student.id == roster.id).values(
-                    token_hash=hash_token(token), joined_at=roster.joined_at or utcnow()))
+                conn.execute(_CLAIM, {"sid": roster.id, "token_hash": hash_token(token),
+                                      "joined_at": roster.joined_at or utcnow()})
                 forget_student(request, roster.id)   # the token given out before stops working
                 return {"id": roster.id, "name": roster.name, "token": token}
         if request.app.state.settings.class_mode:
@@ -85,8 +90,8 @@ def _register(request: Request, name: str, code: str) -> dict:
                 raise HTTPException(403, CLASS_NEEDS_CODE)
         token, student_id = new_token(), new_id()
         name = name.strip() or "Student"
-        conn.execute(insert(Student).values(id=student_id, name=name,
-                                            token_hash=hash_token(token), created_at=utcnow()))
+        conn.execute(_NEW_STUDENT, {"id": student_id, "name": name,
+                                    "token_hash": hash_token(token), "created_at": utcnow()})
     return {"id": student_id, "name": name, "token": token}
 
 
