@@ -118,7 +118,7 @@ class BoundsScene(StateModel):
 
 #: (bc policy, dagger policy, (k, k ahead) → the live step's tables), shared by every live
 #: fleet of the same policies: a class's 200 fleets build them once, not each its own
-_Tables = tuple[Any, Any, dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]]
+_Tables = tuple[Any, Any, dict[tuple[int, int], tuple[np.ndarray, ...]]]
 _shared_tables: list[_Tables] = []
 
 
@@ -130,6 +130,17 @@ def _tables_of(bc: Any, dagger: Any) -> _Tables:
     _shared_tables.append(held)
     del _shared_tables[:-4]
     return held
+
+
+#: the live step's cell of a car held as (E + E_SENSE, Ψ + PSI_SENSE): ``take(mode="clip")``
+#: of these saturates each sensor, the row's and the column's part of the clipped cell
+_ROWS = np.arange(2 * road.E_SENSE + 1, dtype=np.int64) * (2 * road.PSI_SENSE + 1)
+_COLS = np.arange(2 * road.PSI_SENSE + 1, dtype=np.int64)
+_CELLS = len(_ROWS) * len(_COLS)
+#: each car's policy block in the step's tables: BC's cars first, then DAgger's
+_BLOCK = np.repeat(np.array([0, _CELLS], np.int64), CFG.live_cars)
+#: (2n cars, 2 halves): the halves' sums of a per-car count in one product
+_HALVES = np.repeat(np.eye(2, dtype=np.int64), CFG.live_cars, axis=0)
 
 
 EVALUATION = Evaluate({"episodes": Param("int", 1000, min=1, max=2000,
@@ -177,47 +188,62 @@ class BoundsSim(Sim):
     def start(self, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
         n = CFG.live_cars
-        # one fleet of 2n cars: the first n driven by BC, the rest by DAgger
-        self.E = np.zeros(2 * n, np.int64)
-        self.Psi = np.zeros(2 * n, np.int64)
+        # one fleet of 2n cars: the first n driven by BC, the rest by DAgger, each held as
+        # (E + E_SENSE, Ψ + PSI_SENSE) (``E`` and ``Psi`` give the road's)
+        self._e = np.full(2 * n, road.E_SENSE, np.int64)
+        self._psi = np.full(2 * n, road.PSI_SENSE, np.int64)
         self.cost = np.zeros(2 * n, np.int64)
         self.h = 0
         self._totals = [0, 0]        # the two halves' cost sums, kept as the cars pay
 
+    @property
+    def E(self) -> np.ndarray:
+        """Each car's lateral offset E (2n,)."""
+        return self._e - road.E_SENSE
+
+    @property
+    def Psi(self) -> np.ndarray:
+        """Each car's heading error Ψ (2n,)."""
+        return self._psi - road.PSI_SENSE
+
     def step(self) -> dict:
-        """One step of the fleet: ``fleet_step`` with the observation looked up in a table
-        per road curvature (≈ 20 numpy calls instead of ≈ 40; the same draws and the same
-        integers, which a test checks against ``fleet_step``)."""
+        """One step of the fleet: ``fleet_step`` with the cars' cells and the policies'
+        actions looked up in tables per road curvature (≈ 14 numpy calls where no car slips,
+        as at the default ε nearly every step; the same draws and the same integers, which a
+        test checks against ``fleet_step``)."""
         if self.done:
             return self.state()
-        h, n2 = self.h, len(self.E)
+        h = self.h
         k0 = road.K_LIST[h]
-        chosen_col, wanted_col, offset = self._lookup(k0, road.K_LIST[h + road.K_AHEAD])
-        cell = np.minimum(np.maximum(self.E, -road.E_SENSE), road.E_SENSE)
-        cell *= 2 * road.PSI_SENSE + 1
-        cell += np.minimum(np.maximum(self.Psi, -road.PSI_SENSE), road.PSI_SENSE)
-        cell += offset
-        executed = chosen_col.take(cell)
-        u, pick = self.rng.random((2, n2))
-        slipped = u < self.p["epsilon"]
-        if np.count_nonzero(slipped):
-            shift = 1 + (pick * (road.N_ACTIONS - 1)).astype(np.int64)
-            executed = np.where(slipped, (executed + shift) % road.N_ACTIONS, executed)
-        mistakes = executed != wanted_col.take(cell)
+        chosen, wanted, paid, turn = self._lookup(k0, road.K_LIST[h + road.K_AHEAD])
+        cell = _ROWS.take(self._e, mode="clip")
+        cell += _COLS.take(self._psi, mode="clip")
+        cell += _BLOCK
+        draws = self.rng.random((2, len(cell)))     # a slip's draw, and which other bin
+        u, eps = draws[0], self.p["epsilon"]
+        if u[u.argmin()] < eps:      # some car slips (cheaper to ask than count_nonzero)
+            shift = 1 + (draws[1] * (road.N_ACTIONS - 1)).astype(np.int64)
+            executed = chosen.take(cell)
+            executed = np.where(u < eps, (executed + shift) % road.N_ACTIONS, executed)
+            mistakes = (executed != wanted.take(cell)).astype(np.int64)
+            executed -= 2 + k0
+        else:                        # no slip: each cell's mistake and turn from the tables
+            mistakes = paid.take(cell)
+            executed = turn.take(cell)
         self.cost += mistakes
-        half = n2 // 2
-        self._totals[0] += int(np.count_nonzero(mistakes[:half]))
-        self._totals[1] += int(np.count_nonzero(mistakes[half:]))
-        executed -= 2 + k0
-        self.Psi += executed
-        self.E += self.Psi
+        bc, dagger = mistakes.dot(_HALVES).tolist()
+        self._totals[0] += bc
+        self._totals[1] += dagger
+        self._psi += executed
+        self._e += self._psi
+        self._e -= road.PSI_SENSE
         self.h += 1
         return self.state()
 
-    def _lookup(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For the curvatures (k, k ahead) of this step: each car's policy action and the
-        expert's action by clipped (E, Ψ) cell, and each car's offset into them (its
-        policy's block, and the sensors' saturation shift)."""
+    def _lookup(self, k0: int, k1: int) -> tuple[np.ndarray, ...]:
+        """For the curvatures (k, k ahead) of this step, by clipped cell and policy block
+        (``_BLOCK``): the policy's action, the expert's, whether they differ (the mistake of a
+        step without a slip) and the change of Ψ the policy's action makes."""
         bc, dagger = self.policies["bc"], self.policies["dagger"]
         tables = self._tables
         if tables is None or tables[0] is not bc or tables[1] is not dagger:
@@ -225,14 +251,12 @@ class BoundsSim(Sim):
         held = tables[2].get((k0, k1))
         if held is None:
             col = (k0 + 1) * 3 + k1 + 1     # observation_index = cell · 9 + col
-            by_cell = [road.EXPERT_TABLE_ARRAY.reshape(-1, 9)[:, col]]
-            by_cell += [self.policies[name].table.reshape(-1, 9)[:, col] for name in ("bc", "dagger")]
-            cells = len(by_cell[0])
-            n = CFG.live_cars
-            shift = road.E_SENSE * (2 * road.PSI_SENSE + 1) + road.PSI_SENSE
-            offset = np.repeat([cells + shift, 2 * cells + shift], n)
-            table = np.concatenate(by_cell)
-            held = tables[2][(k0, k1)] = (table, np.concatenate([table[:cells]] * 3), offset)
+            expert = road.EXPERT_TABLE_ARRAY.reshape(-1, 9)[:, col]
+            chosen = np.concatenate([self.policies[name].table.reshape(-1, 9)[:, col]
+                                     for name in ("bc", "dagger")]).astype(np.int64)
+            wanted = np.concatenate([expert, expert]).astype(np.int64)
+            held = tables[2][(k0, k1)] = (chosen, wanted, (chosen != wanted).astype(np.int64),
+                                          chosen - (2 + k0))
         return held
 
     def state(self) -> dict:
