@@ -9,7 +9,7 @@
 
 Modules: ``sandbox`` (the trusted parent: Grader, Session), ``zygote`` (the forking process),
 ``layers`` and ``seccomp`` (the child's confinement), ``child`` (the child's request loop),
-``protocol`` (length-framed, size-capped JSON, numpy arrays' raw bytes attached after it;
+``protocol`` (length-framed, size-capped JSON, numpy arrays' bytes in it as base64;
 never pickle), ``frames`` (the frames over pipes), ``selftest`` (start-up probes),
 ``procview`` (the parent's /proc view of a child), ``limits`` (the frozen Limits dataclass: the
 one owner of every limit, also rebuilt by the child from the same values).

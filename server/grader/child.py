@@ -122,19 +122,18 @@ def rehearse() -> None:
     namespace: dict = {"__name__": "submission", "__builtins__": builtins}
     exec(compile(msg["code"], FILENAME, "exec", dont_inherit=True), namespace)
     for args in ([np.linspace(-1.0, 1.0, 40)], [[0.1, 0.7, 0.9], 0.2], [np.ones((3, 2)), np.arange(3)]):
-        request, attached = protocol.loads_frame(protocol.dumps({
+        request = protocol.loads(protocol.dumps({
             "op": "calls", "calls": [{"op": "call", "name": "f", "args": protocol.to_tree(args),
                                       "kwargs": {}, "reply_bytes": 1 << 14}]}))
         call = request["calls"][0]
         try:
-            value = namespace["f"](*protocol.from_tree(call["args"], attachments=attached),
-                                   **protocol.from_tree(call["kwargs"], attachments=attached))
+            value = namespace["f"](*protocol.from_tree(call["args"]),
+                                   **protocol.from_tree(call["kwargs"]))
         except Exception:  # noqa: BLE001 - the sample fails on some inputs, as student code may
             value = (np.arange(4.0), [1, 2])
         reply = protocol.dumps({"ok": True, "value": protocol.to_tree(value, max_items=1 << 13),
                                 "stdout": _CappedStdout(1 << 10).take(10), "cpu": _cpu()})
-        tree, attached = protocol.loads_frame(reply)
-        protocol.from_tree(tree.get("value"), 1 << 16, 1 << 10, attached)
+        protocol.from_tree(protocol.loads(reply).get("value"), 1 << 16, 1 << 10)
 
 
 def run(req_fd: int, resp_fd: int, limits: dict, empty_root: str, vm_size: int) -> None:
@@ -151,10 +150,10 @@ def _send(msg: dict, cap: int | None = None) -> None:
     protocol.write_frame(layers.RESP_FD, protocol.dumps(msg, cap))
 
 
-def _recv() -> tuple[dict, bytes | memoryview] | None:
-    """The next request and its frame's attachments (None once the parent closed the pipe)."""
+def _recv() -> dict | None:
+    """The next request (None once the parent closed the pipe)."""
     try:
-        return protocol.loads_frame(protocol.read_frame(layers.REQ_FD, 1 << 30))
+        return protocol.loads(protocol.read_frame(layers.REQ_FD, 1 << 30))
     except protocol.Closed:
         return None
 
@@ -195,10 +194,10 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
     namespace: dict = {"__name__": "submission", "__builtins__": builtins}
     functions: list[str] = []
 
-    received = _recv()
-    if received is None or received[0].get("op") != "load":
+    msg = _recv()
+    if msg is None or msg.get("op") != "load":
         return
-    code = received[0]["code"]
+    code = msg["code"]
 
     def load():
         try:
@@ -215,15 +214,15 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
 
     _send(guarded(load), None)
 
-    def answer(msg: dict, attached: bytes | memoryview) -> tuple[bytes, bool]:
+    def answer(msg: dict) -> tuple[bytes, bool]:
         """One call's reply frame, and whether the parent ends the session on it."""
         name = msg.get("name")
         fn = namespace.get(name) if isinstance(name, str) else None
         if not callable(fn):
             return protocol.dumps(fail("missing_function", message=f"Your code does not define a "
                                                                    f"function named {name!r}.")), False
-        args = protocol.from_tree(msg.get("args", []), attachments=attached)
-        kwargs = protocol.from_tree(msg.get("kwargs", {}), attachments=attached)
+        args = protocol.from_tree(msg.get("args", []))
+        kwargs = protocol.from_tree(msg.get("kwargs", {}))
         value_cap = msg.get("reply_bytes")
         value_cap = value_cap if type(value_cap) is int and 0 < value_cap <= out_cap else out_cap
 
@@ -251,15 +250,14 @@ def _serve(applied: dict, errors: dict, limits_dict: dict) -> None:
         return data, reply.get("kind") in FATAL_REPLIES
 
     while True:
-        received = _recv()
-        if received is None:
+        msg = _recv()
+        if msg is None:
             return
-        msg, attached = received
         # {"op": "calls", "calls": [call, ...]}: several calls in one message, answered one
         # frame each as soon as each returns (so what ran before a crash still counts)
         batch = msg.get("calls") if msg.get("op") == "calls" else [msg]
         for entry in batch if isinstance(batch, list) else ():
-            data, fatal = answer(entry if isinstance(entry, dict) else {}, attached)
+            data, fatal = answer(entry if isinstance(entry, dict) else {})
             protocol.write_frame(layers.RESP_FD, data)
             if fatal:
                 break

@@ -1,28 +1,27 @@
 """The only language trusted and untrusted code share: size-capped, length-framed JSON.
 
-A frame is a 4-byte big-endian length followed by that many bytes: UTF-8 JSON, and when the
-value holds numpy arrays, a NUL byte (never part of JSON text) and the arrays' raw bytes, the
-*attachments*. Values are plain JSON plus two tagged objects:
+A frame is a 4-byte big-endian length followed by that many bytes of UTF-8 JSON. Values are
+plain JSON plus two tagged objects:
 
-* ``{"__ndarray__": offset, "dtype": "float64", "shape": [2, 3]}`` for numpy arrays (numeric
-  and bool dtypes only): the elements' little-endian bytes in C order, at that offset of the
-  attachments -- 8 bytes a float64 instead of ~19 characters of decimal text, copied at C
-  speed on both sides (no per-element Python object, no printing or parsing of floats);
+* ``{"__ndarray__": "<base64>", "dtype": "float64", "shape": [2, 3]}`` for numpy arrays
+  (numeric and bool dtypes only): the elements' little-endian bytes in C order, as base64 text
+  -- ≈ 11 characters a float64 instead of ≈ 19 of decimal text, converted at C speed on both
+  sides (no per-element Python object, no printing or parsing of floats);
 * ``{"__tuple__": [...]}`` so that ``return obs, act`` comes back as a tuple.
 
 Nothing is ever pickled. Decoding checks the nesting depth, the dtype, the shape, that the
-bytes the shape implies lie inside the attachments, that no byte is decoded twice (so a reply
-cannot make the parent copy more than it sent), and that bools are 0 or 1; an array's
-elements count against the caller's budget before any is decoded. A hostile child can at
-worst make its own answer wrong.
+text is strict base64 of exactly the bytes the shape implies (so a reply cannot make the
+parent decode more than it sent), and that bools are 0 or 1; an array's elements count
+against the caller's budget before any is decoded. A hostile child can at worst make its own
+answer wrong.
 """
 
 from __future__ import annotations
 
+import binascii
 import json
 import math
 import re
-import threading
 from typing import Any
 
 import numpy as np
@@ -42,8 +41,6 @@ _NATIVE = {np.dtype(name): name for name in ALLOWED_DTYPES}  # dtype.name is slo
 #: each allowed dtype's little-endian wire form, and its native form
 _WIRE = {name: np.dtype(name).newbyteorder("<") for name in ALLOWED_DTYPES}
 _NATIVE_OF = {name: np.dtype(name) for name in ALLOWED_DTYPES}
-#: separates a frame's JSON from its attachments (JSON text never holds a raw NUL)
-SEPARATOR = b"\x00"
 
 
 # ---------------------------------------------------------------- values <-> JSON trees
@@ -104,17 +101,8 @@ def _array_tree(a: np.ndarray) -> dict:
     wire = _WIRE[name]
     if a.dtype != wire:
         a = a.astype(wire)  # a big-endian host (never in practice)
-    return {"__ndarray__": _Raw(np.asarray(a).tobytes()), "dtype": name, "shape": list(a.shape)}
-
-
-class _Raw:
-    """An array's bytes in an encoded tree: :func:`encode` moves them to the attachments and
-    writes their offset in their place."""
-
-    __slots__ = ("data",)
-
-    def __init__(self, data: bytes):
-        self.data = data
+    data = binascii.b2a_base64(np.ascontiguousarray(a).data, newline=False).decode("ascii")
+    return {"__ndarray__": data, "dtype": name, "shape": list(a.shape)}
 
 
 def clean_text(s: str) -> str:
@@ -154,10 +142,8 @@ class TooComplex(ProtocolError):
 MAX_INT = 2 ** 1023
 
 
-def from_tree(tree: Any, max_values: int | None = None, max_containers: int | None = None,
-              attachments: bytes | memoryview = b"") -> Any:
-    """Inverse of :func:`to_tree`, validating everything (raises ProtocolError); the arrays'
-    bytes are read from ``attachments`` (the frame's, from :func:`loads_frame`).
+def from_tree(tree: Any, max_values: int | None = None, max_containers: int | None = None) -> Any:
+    """Inverse of :func:`to_tree`, validating everything (raises ProtocolError).
 
     Iterative, with a budget: every value and every container is counted as it is rebuilt,
     and the walk stops as soon as ``max_values`` or ``max_containers`` is passed, so a reply
@@ -165,12 +151,10 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
     elements count as values (they are converted by numpy, not by this loop), before any of
     them is decoded.
     """
-    arrays = _Arrays(attachments)
     if max_values is None and max_containers is None:
-        flat = _flat_from_tree(tree, arrays)
+        flat = _flat_from_tree(tree)
         if flat is not _NOT_FLAT:
             return flat
-        arrays = _Arrays(attachments)
     values, containers = 1, 1 if isinstance(tree, (list, dict)) else 0
 
     def count(children) -> None:
@@ -212,7 +196,7 @@ def from_tree(tree: Any, max_values: int | None = None, max_containers: int | No
                 if max_values is not None and values > max_values:
                     raise TooComplex(f"the value holds more than {max_values} numbers and "
                                      f"containers")
-                value = arrays.decode(node, n)
+                value = _decode_array(node, n)
             elif "__tuple__" in node:
                 items = node["__tuple__"]
                 if len(node) != 1 or not isinstance(items, list):
@@ -241,7 +225,7 @@ _NOT_FLAT = object()
 _PLAIN = (float, bool, type(None))
 
 
-def _flat_from_tree(tree: Any, arrays: "_Arrays") -> Any:
+def _flat_from_tree(tree: Any) -> Any:
     """What :func:`from_tree` makes of the common shapes -- a plain value, ``{}``, an array, or
     a list of those (a call's arguments) -- without its general walk; ``_NOT_FLAT`` for any
     other tree, which then takes the general path (and its errors)."""
@@ -253,7 +237,7 @@ def _flat_from_tree(tree: Any, arrays: "_Arrays") -> Any:
     if kind is dict:
         if not tree:
             return {}
-        return arrays.decode(tree) if "__ndarray__" in tree else _NOT_FLAT
+        return _decode_array(tree) if "__ndarray__" in tree else _NOT_FLAT
     if kind is not list:
         return _NOT_FLAT
     out = []
@@ -262,7 +246,7 @@ def _flat_from_tree(tree: Any, arrays: "_Arrays") -> Any:
         if kind in _PLAIN or (kind is str and item.isascii()) or (kind is int and -MAX_INT <= item <= MAX_INT):
             out.append(item)
         elif kind is dict and "__ndarray__" in item:
-            out.append(arrays.decode(item))
+            out.append(_decode_array(item))
         else:
             return _NOT_FLAT
     return out
@@ -307,112 +291,61 @@ def _freeze_tuples(value: Any) -> Any:
 
 
 def _array_size(tree: dict) -> int:
-    """A tagged array's element count, once its keys, dtype, offset and shape are checked
-    (raises ProtocolError); nothing of its data is read."""
-    offset, dtype, shape = tree.get("__ndarray__"), tree.get("dtype"), tree.get("shape")
+    """A tagged array's element count, once its keys, dtype and shape are checked (raises
+    ProtocolError); nothing of its data is decoded."""
+    data, dtype, shape = tree.get("__ndarray__"), tree.get("dtype"), tree.get("shape")
     if len(tree) != 3 or "dtype" not in tree or "shape" not in tree:
         raise ProtocolError("malformed array")
-    if type(dtype) is not str or dtype not in ALLOWED_DTYPES or type(offset) is not int \
-            or offset < 0 or type(shape) is not list:
+    if type(dtype) is not str or dtype not in ALLOWED_DTYPES or type(data) is not str \
+            or type(shape) is not list:
         raise ProtocolError("malformed array")
     if len(shape) > MAX_NDIM or not all(type(n) is int and n >= 0 for n in shape):
         raise ProtocolError("malformed array shape")
     return math.prod(shape)
 
 
-class _Arrays:
-    """One frame's attachments, read by the arrays of its tree: each array's bytes must lie
-    inside them, and all arrays together may read no more bytes than there are (no byte is
-    decoded twice, whatever offsets a hostile peer writes)."""
-
-    __slots__ = ("data", "left")
-
-    def __init__(self, data: bytes | memoryview):
-        self.data = data
-        self.left = len(data)
-
-    def decode(self, tree: dict, n: int | None = None) -> np.ndarray:
-        """A tagged array, decoded (``n``: its size, if :func:`_array_size` checked it)."""
-        n = _array_size(tree) if n is None else n
-        dtype = tree["dtype"]
-        wire = _WIRE[dtype]
-        start = tree["__ndarray__"]
-        nbytes = n * wire.itemsize
-        if nbytes > self.left or start + nbytes > len(self.data):
-            raise ProtocolError("array shape does not match its data")
-        self.left -= nbytes
-        raw = self.data[start:start + nbytes]
-        if dtype == "bool" and bytes(raw).translate(None, b"\x00\x01"):
-            raise ProtocolError("array elements must be numbers")   # a bool byte not 0 or 1
-        # a copy in native byte order: writable, owning its memory, not the frame's
-        return np.frombuffer(raw, wire).astype(_NATIVE_OF[dtype]).reshape(tree["shape"])
-
-
-class _Encoder(threading.local):
-    """One JSON encoder per thread, whose fallback moves each array's bytes to the message's
-    attachments (made once: building an encoder costs more than encoding a small reply)."""
-
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
-        self.size = 0
-        self.json = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False,
-                                     default=self._attach)
-
-    def _attach(self, o: Any) -> int:
-        if not isinstance(o, _Raw):
-            raise TypeError(f"{type(o).__name__} is not JSON serializable")
-        self.parts.append(o.data)
-        self.size += len(o.data)
-        return self.size - len(o.data)
-
-
-_encoder = _Encoder()
-
-
-def encode(tree: Any, base: int = 0) -> tuple[bytes, list[bytes]]:
-    """An already converted tree as its JSON and its arrays' bytes, in order; the offsets
-    written start at ``base`` (a message whose attachments follow others')."""
-    enc = _encoder
-    enc.parts, enc.size = [], base
+def _decode_array(tree: dict, n: int | None = None) -> np.ndarray:
+    """A tagged array, decoded (``n``: its size, if :func:`_array_size` checked it)."""
+    n = _array_size(tree) if n is None else n
+    dtype, data = tree["dtype"], tree["__ndarray__"]
+    nbytes = n * _WIRE[dtype].itemsize
+    if len(data) != 4 * -(-nbytes // 3):     # base64 of exactly that many bytes, before decoding
+        raise ProtocolError("array shape does not match its data")
     try:
-        return enc.json.encode(tree).encode("utf-8", "surrogatepass"), enc.parts
-    except (ValueError, TypeError, RecursionError) as e:
-        raise ProtocolError(f"cannot encode: {e}") from None
-    finally:
-        enc.parts = []
+        raw = binascii.a2b_base64(data, strict_mode=True)
+    except (binascii.Error, ValueError):
+        raise ProtocolError("an array's data is not base64") from None
+    if len(raw) != nbytes:                   # the padding moved: more or fewer bytes
+        raise ProtocolError("array shape does not match its data")
+    if dtype == "bool" and raw.translate(None, b"\x00\x01"):
+        raise ProtocolError("array elements must be numbers")   # a bool byte not 0 or 1
+    # a copy in native byte order: writable, owning its memory
+    return np.frombuffer(raw, _WIRE[dtype]).astype(_NATIVE_OF[dtype]).reshape(tree["shape"])
 
 
-def frame_body(head: bytes, parts: list[bytes]) -> bytes:
-    """A frame's body: the JSON, and the attachments after the separator if there are any."""
-    return head + SEPARATOR + b"".join(parts) if parts else head
+#: made once: building an encoder costs more than encoding a small reply (it keeps no state
+#: between calls, so threads share it)
+_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False)
 
 
 def dumps(tree: Any, cap: int | None = None) -> bytes:
     """Encode an already converted tree as a frame's body; NaN and infinities are kept (JSON
     extension)."""
-    data = frame_body(*encode(tree))
+    try:
+        data = _ENCODER.encode(tree).encode("utf-8", "surrogatepass")
+    except (ValueError, TypeError, RecursionError) as e:
+        raise ProtocolError(f"cannot encode: {e}") from None
     if cap is not None and len(data) > cap:
         raise FrameTooLarge(len(data), cap)
     return data
 
 
-def loads_frame(data: bytes) -> tuple[Any, bytes | memoryview]:
-    """A frame's body from an untrusted peer: its parsed JSON (depth is re-checked by
-    from_tree) and its attachments (empty if it has none), for :func:`from_tree`."""
-    end = data.find(SEPARATOR)
-    attachments: bytes | memoryview = b""
-    if end >= 0:
-        attachments = memoryview(data)[end + 1:]
-        data = data[:end]
+def loads(data: bytes) -> Any:
+    """A frame's body from an untrusted peer, parsed (depth is re-checked by from_tree)."""
     try:
-        return json.loads(data.decode("utf-8", "surrogatepass")), attachments
+        return json.loads(data.decode("utf-8", "surrogatepass"))
     except (ValueError, RecursionError, UnicodeDecodeError) as e:
         raise ProtocolError(f"malformed JSON: {str(e)[:200]}") from None
-
-
-def loads(data: bytes) -> Any:
-    """A frame's JSON alone (for messages that carry no arrays)."""
-    return loads_frame(data)[0]
 
 
 def encode_value(value: Any, cap: int | None = None) -> bytes:
@@ -421,5 +354,4 @@ def encode_value(value: Any, cap: int | None = None) -> bytes:
 
 def decode_value(data: bytes, max_values: int | None = None,
                  max_containers: int | None = None) -> Any:
-    tree, attachments = loads_frame(data)
-    return from_tree(tree, max_values, max_containers, attachments)
+    return from_tree(loads(data), max_values, max_containers)

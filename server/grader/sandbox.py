@@ -26,8 +26,6 @@ log = logging.getLogger("server.grader")
 #: how long the zygote's notice of a child's end may take (its reaper thread competes for the
 #: CPU on a busy machine; without the notice the end cannot be classified as a timeout)
 NOTICE_SECONDS = 10.0
-#: where a reply keeps its frame's attachments (the arrays' bytes) for its value's decoding
-ATTACHMENTS = object()
 
 
 class Session:
@@ -129,8 +127,8 @@ class Session:
         self._check_live()
         if name not in self.functions:
             raise StudentCodeError("missing_function", f"Your code does not define a function named {name!r}.")
-        head, parts, value_cap = self._request(name, args, kwargs)
-        self._send_bytes(protocol.frame_body(head, parts))
+        request, value_cap = self._request(name, args, kwargs)
+        self._send_bytes(request)
         return self._value(name, self._reply(f"{name}()", value_cap))
 
     def call_many(self, calls: list[tuple[str, tuple, dict]]) -> list[tuple[bool, Any]]:
@@ -141,22 +139,17 @@ class Session:
         self._check_live()
         outcomes: list[tuple[bool, Any] | None] = [None] * len(calls)
         sent: list[tuple[int, str, int]] = []
-        heads: list[bytes] = []
-        parts: list[bytes] = []     # every call's arrays, one after the other
-        base = 0
+        parts = []
         for i, (name, args, kwargs) in enumerate(calls):
             if name not in self.functions:   # never sent, as with call()
                 outcomes[i] = (False, StudentCodeError(
                     "missing_function", f"Your code does not define a function named {name!r}."))
                 continue
-            head, own, value_cap = self._request(name, args, kwargs, base)
-            heads.append(head)
-            parts += own
-            base += sum(map(len, own))
+            request, value_cap = self._request(name, args, kwargs)
+            parts.append(request)
             sent.append((i, name, value_cap))
-        if heads:
-            self._send_bytes(protocol.frame_body(
-                b'{"op":"calls","calls":[' + b",".join(heads) + b"]}", parts))
+        if parts:
+            self._send_bytes(b'{"op":"calls","calls":[' + b",".join(parts) + b"]}")
         for i, name, value_cap in sent:
             if self._dead is not None:
                 outcomes[i] = (False, self._dead)
@@ -171,22 +164,19 @@ class Session:
         if self._dead is not None or self._forked is None:
             raise self._dead or RuntimeError("use the session as a context manager: with grader.session(code) as child")
 
-    def _request(self, name: str, args: tuple, kwargs: dict,
-                 base: int = 0) -> tuple[bytes, list[bytes], int]:
-        """One call's request: its JSON, its arrays' bytes (written from offset ``base`` of the
-        frame's attachments) and the size its reply may have (as large as the call warrants;
+    def _request(self, name: str, args: tuple, kwargs: dict) -> tuple[bytes, int]:
+        """One call's request, and the size its reply may have (as large as the call warrants;
         the child is told so)."""
-        head, parts = protocol.encode({"op": "call", "name": name,
-                                       "args": protocol.to_tree(list(args)),
-                                       "kwargs": protocol.to_tree(kwargs)}, base)
-        value_cap = self._limits.reply_bytes(len(head) + sum(map(len, parts)))
-        return head[:-1] + b',"reply_bytes":' + str(value_cap).encode() + b"}", parts, value_cap
+        request = protocol.dumps({"op": "call", "name": name, "args": protocol.to_tree(list(args)),
+                                  "kwargs": protocol.to_tree(kwargs)})
+        value_cap = self._limits.reply_bytes(len(request))
+        return request[:-1] + b',"reply_bytes":' + str(value_cap).encode() + b"}", value_cap
 
     def _value(self, name: str, reply: dict) -> Any:
         started = time.thread_time()
         try:
             return protocol.from_tree(reply.get("value"), self._limits.reply_values,
-                                      self._limits.reply_containers, reply[ATTACHMENTS])
+                                      self._limits.reply_containers)
         except protocol.TooComplex as e:
             self._die(StudentCodeError(
                 "output_too_large", f"The value returned by {name}() is too complex to grade: {e} "
@@ -254,10 +244,7 @@ class Session:
             self._die_unavailable_or(self._classify_exit)
         started = time.thread_time()
         try:
-            reply, attachments = protocol.loads_frame(data)
-            if isinstance(reply, dict):  # the key is no string: no reply can set it itself
-                reply[ATTACHMENTS] = attachments
-            return reply
+            return protocol.loads(data)
         except protocol.ProtocolError as e:
             self._die(StudentCodeError("bad_output", f"The grader received a malformed reply ({e})."))
         finally:

@@ -42,18 +42,18 @@ sys.path.insert(0, str(ROOT))
 FRESH_CHILD = r"""
 import numpy, sys, os, struct
 sys.path.insert(0, sys.argv[1])
-from server.grader.protocol import read_frame, write_frame, loads_frame, dumps, to_tree, from_tree
+from server.grader.protocol import decode_value, encode_value, read_frame, write_frame, loads, dumps, to_tree, from_tree
 rfd, wfd = sys.stdin.fileno(), sys.stdout.fileno()
 ns = {"__name__": "submission"}
 exec(compile(read_frame(rfd, 1 << 20).decode(), "submission.py", "exec"), ns)
 write_frame(wfd, dumps({"ok": True}))
 while True:
     try:
-        msg, attached = loads_frame(read_frame(rfd, 1 << 24))
+        msg = loads(read_frame(rfd, 1 << 24))
     except Exception:
         break
     try:
-        value = ns[msg["name"]](*from_tree(msg["args"], attachments=attached))
+        value = ns[msg["name"]](*from_tree(msg["args"]))
         write_frame(wfd, dumps({"ok": True, "value": to_tree(value)}))
     except Exception as e:
         write_frame(wfd, dumps({"ok": False, "message": f"{type(e).__name__}: {e}"}))
@@ -66,12 +66,12 @@ class FreshChild:
 
     def call(self, name, *args):
         from server.grader import StudentCodeError
-        from server.grader.protocol import dumps, from_tree, loads_frame, read_frame, to_tree, write_frame
+        from server.grader.protocol import dumps, from_tree, loads, read_frame, to_tree, write_frame
         write_frame(self.proc.stdin.fileno(), dumps({"name": name, "args": to_tree(list(args))}))
-        reply, attached = loads_frame(read_frame(self.proc.stdout.fileno(), 1 << 24, time.monotonic() + 5))
+        reply = loads(read_frame(self.proc.stdout.fileno(), 1 << 24, time.monotonic() + 5))
         if not reply["ok"]:
             raise StudentCodeError("exception", reply["message"])
-        return from_tree(reply["value"], attachments=attached)
+        return from_tree(reply["value"])
 
 
 class FreshProcessRunner:

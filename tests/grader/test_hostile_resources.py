@@ -195,18 +195,19 @@ def test_forged_array_with_object_dtype_is_bad_output(grader):
     assert e.kind == "bad_output"
 
 
-@pytest.mark.parametrize("value,attached", [
-    ('{"__ndarray__": 8, "dtype": "float64", "shape": [1]}', "b'\\0' * 8"),       # past the end
-    ('[{"__ndarray__": 0, "dtype": "float64", "shape": [1]}] * 3', "b'\\0' * 8"),  # reread
-    ('{"__ndarray__": 0, "dtype": "bool", "shape": [2]}', "b'\\1\\7'"),         # a bool of 7
-    ('{"__ndarray__": -8, "dtype": "float64", "shape": [1]}', "b'\\0' * 16"),
+@pytest.mark.parametrize("value", [
+    '{"__ndarray__": "AAAAAAAAAA==", "dtype": "float64", "shape": [1]}',     # 7 bytes for 8
+    '{"__ndarray__": "AAAAAAAAAAAA", "dtype": "float64", "shape": [1]}',     # 9 bytes for 8
+    '{"__ndarray__": "AAAAAAAAAAA=", "dtype": "float64", "shape": [2]}',     # fewer than the shape
+    '{"__ndarray__": "AQc=", "dtype": "bool", "shape": [2]}',                # a bool of 7
+    '{"__ndarray__": "AAAA AAAAAA=", "dtype": "float64", "shape": [1]}',     # not strict base64
 ])
-def test_forged_array_attachments_are_bad_output(grader, value, attached):
-    # the reply's JSON names bytes its attachments do not hold (or holds once): refused
+def test_forged_array_data_is_bad_output(grader, value):
+    # the reply's array text is not exactly the bytes its shape and dtype say: refused
     e = refused(grader, code(f"""
         import os, json, struct
         def f():
-            body = json.dumps({{"ok": True, "value": {value}}}).encode() + b"\\0" + {attached}
+            body = json.dumps({{"ok": True, "value": {value}}}).encode()
             os.write(4, struct.pack(">I", len(body)) + body)
             import time; time.sleep(0.5)
     """))
