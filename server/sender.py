@@ -10,14 +10,23 @@ is 6000 sends a second, and a send is otherwise little more than the transport's
 ``send_nowait`` is the frame path (``server.pacer``): the send runs on the caller's turn,
 with no task and no trip through the event loop, which is all it needs while the transport
 takes bytes; only a send that has to wait becomes a task, finishing where it stopped.
+
+Under uvicorn a text frame is written straight to the connection's transport when nothing
+stands in its way (``FrameWriter``): the connection open, no close sent, no extension, the
+transport taking bytes. That is the bytes uvicorn's own send would write, without Starlette's
+and uvicorn's layers of coroutines and websockets' frame object (≈ 5 µs of a frame's CPU).
+Anything else — a transport that stopped taking bytes included — goes the usual way, which
+waits where it has to (and so is watched) and raises where it has to.
 """
 from __future__ import annotations
 
 import asyncio
+import struct
 import time
 from typing import Any, Awaitable, Coroutine
 
 from starlette.websockets import WebSocket, WebSocketState
+from websockets.protocol import State
 
 #: how often the watchdog looks for a stuck send, as a fraction of the bound
 WATCH_FRACTION = 0.25
@@ -61,6 +70,48 @@ async def _resumed(coro: Coroutine[Any, Any, Any], awaiting: Any) -> Any:
             return e.value
 
 
+_UVICORN_WS = "uvicorn.protocols.websockets.websockets_sansio_impl"
+_PROTOCOL_PARTS = ("conn", "transport", "writable", "close_sent", "disconnected",
+                   "handshake_complete", "initial_response")
+
+
+class FrameWriter:
+    """Writes a server's text frame straight to uvicorn's transport under a Starlette
+    ``WebSocket`` (``for_socket``: None when the socket is not served so)."""
+
+    def __init__(self, protocol: Any):
+        self.protocol = protocol
+
+    @classmethod
+    def for_socket(cls, ws: Any) -> FrameWriter | None:
+        protocol = getattr(getattr(ws, "_send", None), "__self__", None)
+        if type(protocol).__module__ != _UVICORN_WS \
+                or not all(hasattr(protocol, n) for n in _PROTOCOL_PARTS):
+            return None
+        return cls(protocol)
+
+    def write(self, text: str) -> bool:
+        """Write ``text`` as one unmasked text frame if nothing stands in the way: True once
+        written, False to send it the usual way."""
+        p = self.protocol
+        conn, transport = p.conn, p.transport
+        if (p.close_sent or p.disconnected or not p.handshake_complete
+                or p.initial_response is not None or not p.writable.is_set()
+                or conn.state is not State.OPEN or conn.extensions
+                or conn.expect_continuation_frame or transport.is_closing()):
+            return False
+        data = text.encode()
+        n = len(data)
+        if n < 126:
+            head = bytes((0x81, n))
+        elif n < 65536:
+            head = struct.pack("!BBH", 0x81, 126, n)
+        else:
+            head = struct.pack("!BBQ", 0x81, 127, n)
+        transport.write(head + data)
+        return True
+
+
 class Sender:
     """Sends text frames on ``ws`` one at a time, in order; ``watch()`` (run as a task beside
     the session) cancels a send stuck for over ``timeout`` seconds, which then raises
@@ -75,6 +126,7 @@ class Sender:
         self._since: float | None = None
         self._task: asyncio.Task | None = None
         self._stuck = False
+        self._writer = FrameWriter.for_socket(ws)
 
     @property
     def busy(self) -> bool:
@@ -87,7 +139,8 @@ class Sender:
         try:
             if prev is not None and not prev.done():
                 await asyncio.wait({prev})          # never cancels the send before it
-            if self.ws.application_state == WebSocketState.CONNECTED:
+            if self.ws.application_state == WebSocketState.CONNECTED and not (
+                    self._writer is not None and self._writer.write(text)):
                 await self._watched(self.ws.send_text(text))
         finally:
             self._release(mine)
@@ -99,7 +152,8 @@ class Sender:
         caller's to collect."""
         if self._tail is not None:
             return asyncio.ensure_future(self.send(text))
-        if self.ws.application_state != WebSocketState.CONNECTED:
+        if self.ws.application_state != WebSocketState.CONNECTED or (
+                self._writer is not None and self._writer.write(text)):
             return None
         coro = self.ws.send_text(text)
         try:
