@@ -7,13 +7,19 @@ the tick task sleeps until the earliest, then steps every session due by then (a
 ``BATCH_S`` of it, so sessions started together share their wake-ups) on its own turn.
 A session's ``_tick()`` steps the sim and sends the frame without waiting
 (``Sender.send_nowait``) and returns when it is next due, or None when it stopped.
+
+``starts()`` is the loop's turnstile for new sockets: a class connecting at once would else
+run a hundred sockets' starts (accept, models, first reset, ``ready``) in one turn of the
+loop, and the ``run`` of a session already open would wait behind all of them.
 """
 from __future__ import annotations
 
 import asyncio
+import collections
 import heapq
 import itertools
 import logging
+import time
 from typing import Any, Protocol
 
 log = logging.getLogger("lecture.pacer")
@@ -23,6 +29,10 @@ BATCH_S = 0.002
 #: at most this many sessions stepped in one turn before the loop gets its own turn back
 #: (other sockets' messages wait no longer than that batch behind a tick)
 TURN = 64
+#: new sockets let through their start per turn of the loop (``starts()``): at most this
+#: many, and only those starting within this many seconds of the turn's first
+STARTS_PER_TURN = 32
+STARTS_BUDGET_S = 0.015
 
 
 class Paced(Protocol):
@@ -112,4 +122,85 @@ def pacer() -> Pacer:
         for old in [lp for lp in _pacers if lp.is_closed()]:
             del _pacers[old]
         held = _pacers[loop] = Pacer(loop)
+    return held
+
+
+class Turnstile:
+    """Lets callers through first come first served, each turn of the loop as many as start
+    within ``budget`` seconds of the turn's first (at most ``per_turn``): ``enter()`` is None
+    to go on now, else a future done when the caller may try again (then ``enter(True)``:
+    it goes before anyone still waiting, or waits at their head for the next turn).
+
+    A start runs on the caller's turn right after ``enter()``, so the time since the turn's
+    first start is what the starts let through have taken of it: light ones go by the dozen,
+    heavy ones (a sim whose reset takes milliseconds) a few per turn."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, per_turn: int | None = None,
+                 budget: float | None = None, clock=time.perf_counter):
+        self.loop = loop
+        self.per_turn = STARTS_PER_TURN if per_turn is None else per_turn
+        self.budget = STARTS_BUDGET_S if budget is None else budget
+        self.clock = clock
+        self._left = self.per_turn               # still to let through on this turn
+        self._opened: float | None = None        # when this turn's first went through
+        self._waiting: collections.deque[asyncio.Future] = collections.deque()
+        self._turning = False                    # a _turn is due at the loop's next turn
+        self._again = 0                          # woken ones waiting again, at the head
+
+    def enter(self, woken: bool = False) -> asyncio.Future | None:
+        if (woken or not self._waiting) and self._left > 0:
+            now = self.clock()
+            if self._opened is None:
+                self._opened = now
+            if now - self._opened <= self.budget:
+                self._left -= 1
+                self._next_turn()
+                return None
+        fut = self.loop.create_future()
+        if woken:    # before those still waiting, behind those woken with it
+            self._waiting.insert(self._again, fut)
+            self._again += 1
+        else:
+            self._waiting.append(fut)
+        self._next_turn()
+        return fut
+
+    def _next_turn(self) -> None:
+        if not self._turning:
+            self._turning = True
+            self.loop.call_soon(self._turn)
+
+    def _turn(self) -> None:
+        self._turning = False
+        self._left, self._opened, self._again = self.per_turn, None, 0
+        woken = 0
+        while woken < self.per_turn and self._waiting:
+            fut = self._waiting.popleft()
+            if not fut.done():                   # a waiter cancelled meanwhile is skipped
+                fut.set_result(None)
+                woken += 1
+        if self._waiting or woken:
+            self._next_turn()
+
+
+async def start_turn() -> None:
+    """Wait for this caller's place in the running loop's turnstile (``starts()``)."""
+    gate = starts()
+    turn = gate.enter()
+    while turn is not None:
+        await turn
+        turn = gate.enter(woken=True)
+
+
+_turnstiles: dict[asyncio.AbstractEventLoop, Turnstile] = {}
+
+
+def starts() -> Turnstile:
+    """The running loop's turnstile for new sockets' starts."""
+    loop = asyncio.get_running_loop()
+    held = _turnstiles.get(loop)
+    if held is None:
+        for old in [lp for lp in _turnstiles if lp.is_closed()]:
+            del _turnstiles[old]
+        held = _turnstiles[loop] = Turnstile(loop)
     return held

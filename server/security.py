@@ -1,6 +1,11 @@
 """HTTP hardening as one pure ASGI middleware (SPEC §8): security headers on every response
 and a cap on every request body, also one sent without a Content-Length (chunked).
 
+Websocket scopes pass through untouched, except those of a direct socket route
+(``direct_socket``): a route whose sockets a class opens by the hundred at once is answered
+from here, before the exception middleware and the router — matching the path among every
+route and solving the handler's parameters cost about a third of such a socket's start.
+
 The Content-Security-Policy allows scripts from this origin only — no inline script, no
 ``eval`` — which every page of the app satisfies (each page loads its ES modules from
 ``/static/js``; ``/docs`` and ``/redoc`` are served the same way).
@@ -8,8 +13,12 @@ The Content-Security-Policy allows scripts from this origin only — no inline s
 from __future__ import annotations
 
 import json
+import re
 
+from starlette._utils import get_route_path
+from starlette.convertors import StringConvertor
 from starlette.exceptions import HTTPException
+from starlette.routing import compile_path
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 CSP = "; ".join([
@@ -31,6 +40,22 @@ HEADERS = [
     (b"x-frame-options", b"SAMEORIGIN"),
     (b"cross-origin-opener-policy", b"same-origin"),
 ]
+
+
+#: path prefix → (the route's path pattern, its ASGI app): see ``direct_socket``
+_DIRECT: dict[str, tuple[re.Pattern, ASGIApp]] = {}
+
+
+def direct_socket(path: str, app: ASGIApp) -> None:
+    """Answer websocket scopes whose path matches ``path`` (a route path, e.g.
+    ``/ws/sims/{sim_id}``, whose parameters come in ``scope["path_params"]`` as the router
+    would put them) with ``app`` straight from ``SecurityMiddleware``. The app does its own
+    validation; anything else it does not catch goes up as from the router."""
+    prefix = path.split("{", 1)[0]
+    regex, _, convertors = compile_path(path)
+    if not all(isinstance(c, StringConvertor) for c in convertors.values()):
+        raise ValueError(f"{path}: a direct socket's parameters are plain strings")
+    _DIRECT[prefix] = (regex, app)
 
 
 def too_large_detail(limit: int) -> str:
@@ -55,6 +80,13 @@ class SecurityMiddleware:
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
+            if scope["type"] == "websocket" and _DIRECT:
+                path = get_route_path(scope)
+                for prefix, (regex, app) in _DIRECT.items():
+                    if path.startswith(prefix) and (match := regex.match(path)) is not None:
+                        scope["path_params"] = match.groupdict()
+                        await app(scope, receive, send)
+                        return
             await self.app(scope, receive, send)
             return
         csp = CSP.encode()

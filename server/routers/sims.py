@@ -7,10 +7,14 @@ from typing import TypedDict, cast
 from fastapi import APIRouter, Request, WebSocket
 from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import QueryParams
+from starlette.types import Receive, Scope, Send
 
 from .. import protocol as P
 from ..auth import hash_token
 from ..db import SimRun, Student, utcnow
+from ..pacer import start_turn
+from ..security import direct_socket
 from ..sessions import Phase, SimSession
 
 router = APIRouter(tags=["sims"])
@@ -158,7 +162,23 @@ class _LiveEntry:
         self.entry["running"] = phase is Phase.RUNNING
 
 
-@router.websocket("/ws/sims/{sim_id}")
+SOCKET_PATH = "/ws/sims/{sim_id}"
+
+
+async def sim_socket_app(scope: Scope, receive: Receive, send: Send) -> None:
+    """``/ws/sims/{sim_id}?token=…&frames=full|delta`` as a plain ASGI app, answered straight
+    from the security middleware (``server.security.direct_socket``): a class opens 200 of
+    these at once, and FastAPI's routing and parameter solving cost about a third of each one's
+    start. The query is read as FastAPI reads it (the last value of a repeated
+    name; absent ``frames`` is ``full``)."""
+    query = QueryParams(scope["query_string"])
+    await sim_socket(WebSocket(scope, receive, send), scope["path_params"]["sim_id"],
+                     query.get("token"), query.get("frames", "full"))
+
+
+direct_socket(SOCKET_PATH, sim_socket_app)
+
+
 async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None,
                      frames: str = "full") -> None:
     """Protocol v1 (SPEC §5): ready, then reset/run/pause/step/set/command. ``frames=delta``
@@ -214,6 +234,9 @@ async def sim_socket(websocket: WebSocket, sim_id: str, token: str | None = None
             session.observers.append(observer)
     state.live_sessions[id(session)] = entry
     try:
+        # a few milliseconds of sockets' starts per turn of the loop: the messages of sessions
+        # already open (a class's `run`s) are answered between them, not after a hundred
+        await start_turn()
         await session.serve()
     finally:
         # the lookup is left to finish: the runs of a socket closed meanwhile still count
