@@ -140,11 +140,13 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
     window: list[tuple[float, int]] = []
 
     async def sample_cpu() -> None:
-        """The server's CPU seconds and the frames delivered once every session is running
-        (its first frame in, or dropped) and again before the first one stops: the steady
-        state's cost per frame."""
+        """The server's CPU seconds and the frames delivered before the first socket
+        connects, once every session is running (its first frame in, or dropped) and again
+        before the first one stops: the starts' cost per session (connect to first frame)
+        and the steady state's cost per frame."""
         def mark() -> None:
             window.append((cpu_seconds(pid) if pid else 0.0, sum(s["frames"] for s in per)))
+        mark()   # before the first socket connects: the starts' CPU is up to the next mark
         while not all(s["first"] or s["dropped"] for s in per):
             await asyncio.sleep(0.05)
         mark()
@@ -155,9 +157,14 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
     await asyncio.gather(*(one_session(s["url"], seconds, fps, s) for s in per))
     wall = time.perf_counter() - t0
     sampler.cancel()
-    steady = float("nan")
-    if pid and len(window) == 2 and window[1][1] > window[0][1]:
-        steady = (window[1][0] - window[0][0]) / (window[1][1] - window[0][1]) * 1e6
+    steady = start = float("nan")
+    if pid and len(window) == 3 and window[2][1] > window[1][1]:
+        steady = (window[2][0] - window[1][0]) / (window[2][1] - window[1][1]) * 1e6
+    if pid and len(window) == 3 and steady == steady:
+        # connect → ready → reset → run → first frame, per socket: the frames sent meanwhile
+        # by the sessions already running are taken out at the steady cost of a frame
+        meanwhile = (window[1][1] - window[0][1]) * steady * 1e-6
+        start = (window[1][0] - window[0][0] - meanwhile) / n * 1e3
     gaps = sorted(g for s in per for g in s["gaps"])
     firsts = sorted(f for s in per for f in s["first"])
     readies = sorted(f for s in per for f in s["ready"])
@@ -168,6 +175,7 @@ async def measure(url: str, n: int, seconds: float, fps: float, params: dict,
 
     return {"frames_per_s": sum(s["frames"] for s in per) / seconds, "wall_s": wall,
             "seconds": seconds, "steady_cpu_us_per_frame": steady,
+            "start_cpu_ms_per_session": start,
             "gap_p50_ms": q(gaps, 0.5), "gap_p99_ms": q(gaps, 0.99), "gap_max_ms": q(gaps, 1.0),
             "first_frame_p50_ms": q(firsts, 0.5), "first_frame_p99_ms": q(firsts, 0.99),
             "ready_p50_ms": q(readies, 0.5), "ready_p99_ms": q(readies, 0.99),
@@ -228,7 +236,7 @@ def report(name: str, r: dict, n: int, fps: float) -> None:
           f"{r['ready_p99_ms']:.0f} ms | dropped {r['dropped']} | "
           f"{r['mean_frame_bytes']:.0f} B/frame (max {r['frame_bytes']}) | server CPU "
           f"{r['cpu_us_per_frame']:.0f} µs/frame overall, {r['steady_cpu_us_per_frame']:.0f} "
-          "running", flush=True)
+          f"running, {r['start_cpu_ms_per_session']:.2f} ms per session's start", flush=True)
     for e in r["errors"]:
         print("        error:", e)
 
