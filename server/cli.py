@@ -39,6 +39,17 @@ class _RedactTokens(logging.Filter):
         return True
 
 
+class _QuietSockets(logging.Filter):
+    """Drops the two lines each WebSocket's opening writes to ``uvicorn.error`` (uvicorn's
+    ``"WebSocket …" [accepted]`` and websockets' ``connection open``): access-log lines, kept
+    out with the access log (``--no-access-log``, the default with ``--class-mode``)."""
+
+    _lines = frozenset(['%s - "WebSocket %s" [accepted]', "connection open"])
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.msg not in self._lines
+
+
 def _raise_open_files(wanted: int = OPEN_FILES) -> int:
     import resource
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -78,6 +89,8 @@ def _serve(args: argparse.Namespace) -> int:
     for name in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(name).addFilter(_RedactTokens())
     access_log = args.access_log if args.access_log is not None else not args.class_mode
+    if not access_log:
+        logging.getLogger("uvicorn.error").addFilter(_QuietSockets())
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
                 access_log=access_log,
                 **WEBSOCKET_OPTIONS, limit_concurrency=MAX_CONNECTIONS,
