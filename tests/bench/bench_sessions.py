@@ -241,6 +241,14 @@ def report(name: str, r: dict, n: int, fps: float) -> None:
         print("        error:", e)
 
 
+def gap_target_ms(fps: float) -> float:
+    """SPEC §10's p99 gap bound, 100 ms; at a rate whose frames are 100 ms or more apart
+    (gail's 5 fps: 200 ms) the bound cannot be read literally, so there it is 100 ms past the
+    frame's due time: the interval + 100 ms."""
+    interval = 1000.0 / fps if fps > 0 else 0.0
+    return 100.0 if interval < 100.0 else interval + 100.0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=200)
@@ -309,9 +317,10 @@ def main() -> None:
           f"{args.sim!r}, {args.frames} frames{mode}")
     report("sim", sim, args.sessions, args.fps)
     report("bare", base, args.sessions, args.fps)
-    ok = (sim["gap_p99_ms"] <= 100 and sim["dropped"] == 0 and sim["first_frame_p50_ms"] <= 50
+    gap_bound = gap_target_ms(args.fps)
+    ok = (sim["gap_p99_ms"] <= gap_bound and sim["dropped"] == 0 and sim["first_frame_p50_ms"] <= 50
           and (not args.class_at_once or sim["ready_p99_ms"] <= 500))
-    print(f"target (p99 gap ≤ 100 ms, none dropped, first frame ≤ 50 ms after run"
+    print(f"target (p99 gap ≤ {gap_bound:.0f} ms, none dropped, first frame ≤ 50 ms after run"
           f"{', ready ≤ 0.5 s after connecting' if args.class_at_once else ''}): "
           f"{'met' if ok else 'NOT met'}")
     if args.json:

@@ -29,6 +29,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 BENCH = ROOT / "tests" / "bench"
+sys.path.insert(0, str(BENCH))
+from bench_sessions import gap_target_ms  # noqa: E402  (the one definition of the gap bound)
 #: (sim, sessions, fps): every sim at 200 × 30 fps, gail at 20 sessions at its own rate
 SIM_RUNS = [("road", 200, 30), ("bounds", 200, 30), ("rock", 200, 30), ("wind", 200, 30),
             ("denoise", 200, 30), ("bench", 200, 30), ("gail", 20, 5)]
@@ -90,7 +92,7 @@ def sims_part(seconds: float) -> None:
         row(f"sims: {sim} {n}×{fps:g} fps", f"gap p99 {s['gap_p99_ms']:.0f} ms, first frame p50 "
             f"{s['first_frame_p50_ms']:.0f} ms, dropped {s['dropped']}, "
             f"{s['mean_frame_bytes']:.0f} B/frame",
-            "p99 ≤ 100 ms, first ≤ 50 ms, none dropped",
+            f"p99 ≤ {gap_target_ms(fps):.0f} ms, first ≤ 50 ms, none dropped",
             f"bare p99 {b['gap_p99_ms']:.0f} ms, first {b['first_frame_p50_ms']:.0f} ms", r["met"])
 
 
