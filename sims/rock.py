@@ -238,8 +238,7 @@ class LiveDrive:
     """``Drive`` for the live run's few cars, in Python floats: the same draws from ``rng``
     and the same arithmetic in the same order, so its cars follow ``Drive``'s exactly (the
     contract suite checks it) at a fraction of the cost of many tiny numpy operations. The
-    policy is still asked in numpy, once per chunk; what the chunk's steps need of it (each
-    step's moves, the plan's offsets from each car) is worked out then."""
+    policy is still asked in numpy, once per chunk."""
 
     def __init__(self, policy, n: int, rng: np.random.Generator, cfg: RockConfig = CFG):
         self.policy, self.rng, self.cfg = policy, rng, cfg
@@ -248,49 +247,29 @@ class LiveDrive:
         self.crashed = [False] * n
         self.stopped_at = [-1] * n
         self.plan = [[0.0] * cfg.horizon for _ in range(n)]
-        self._moves: list[list[float]] = []      # [i][car]: u_max · clip(plan[car][i])
-        self._ahead: list[list[list[float]]] = []  # [i][car]: u_max · Σ plan[car][i:t + 1]
 
     @property
     def done(self) -> bool:
         return self.k >= self.cfg.steps
 
-    def _new_chunk(self) -> None:
-        c = self.cfg
-        x = 2.0 * self.k / c.steps - 1.0                 # ``observe``'s arithmetic, row by row
-        obs = np.array([[x, y / 0.3] for y in self.y])
-        self.plan = plan = self.policy(obs, self.rng).tolist()
-        u_max, ex = c.u_max, c.execute
-        self._moves = [[u_max * min(max(row[i], -1.0), 1.0) for row in plan] for i in range(ex)]
-        self._ahead = [[]]
-        for i in range(1, ex):
-            at_i = []
-            for row in plan:
-                total, out = 0.0, []
-                for u in row[i:ex]:
-                    total += u
-                    out.append(u_max * total)
-                at_i.append(out)
-            self._ahead.append(at_i)
-
     def step(self) -> None:
         c = self.cfg
-        i = self.k % c.execute
+        n, i = len(self.y), self.k % c.execute
         if i == 0:
-            self._new_chunk()
-        ys, crashed, moves, noise = self.y, self.crashed, self._moves[i], c.noise
-        z = self.rng.standard_normal(len(ys)).tolist()  # drawn for every car, as ``move`` does
+            obs = observe(np.full(n, self.k), np.array(self.y), c)
+            self.plan = self.policy(obs, self.rng).tolist()
+        z = self.rng.standard_normal(n).tolist()  # drawn for every car, as ``move`` does
         self.k += 1
         near = abs(self.k - c.rock_step) <= c.rock_half_length
         reach = c.rock_half_width + c.car_half_width
-        for j, m in enumerate(moves):
-            if crashed[j]:                   # a crashed car stays where it hit
+        for j in range(n):
+            if self.crashed[j]:              # a crashed car stays where it hit
                 continue
-            y = ys[j] + m + noise * z[j]
-            y = -1.0 if y < -1.0 else (1.0 if y > 1.0 else y)
-            ys[j] = y
+            u = min(max(self.plan[j][i], -1.0), 1.0)
+            y = min(max(self.y[j] + c.u_max * u + c.noise * z[j], -1.0), 1.0)
+            self.y[j] = y
             if near and abs(y) < reach:
-                crashed[j], self.stopped_at[j] = True, self.k
+                self.crashed[j], self.stopped_at[j] = True, self.k
 
     def planned_path(self) -> list[list[float]]:
         """(n, m) as ``Drive.planned_path``, rounded to 3 places as the frame sends it."""
@@ -298,8 +277,14 @@ class LiveDrive:
         i = self.k % c.execute
         if i == 0 or self.done:
             return [[] for _ in self.y]
-        return [[round((y + a) * 1e3) / 1e3 for a in ahead]
-                for y, ahead in zip(self.y, self._ahead[i])]
+        out = []
+        for y, plan in zip(self.y, self.plan):
+            total, row = 0.0, []
+            for u in plan[i:c.execute]:
+                total += u
+                row.append(round((y + c.u_max * total) * 1e3) / 1e3)
+            out.append(row)
+        return out
 
 
 def rock_passes(drive: Drive | LiveDrive, cfg: RockConfig = CFG) -> dict:
