@@ -65,6 +65,18 @@ def client(app_factory):
 
 
 @pytest.fixture
+def ws_client(app_factory):
+    """A client of an app that also serves the tiny counter sim (``helpers.CounterSim``)."""
+    from fastapi.testclient import TestClient
+    from helpers import CounterSim
+
+    app = app_factory()
+    app.state.runtime.sims["counter"] = CounterSim
+    with TestClient(app) as c:
+        yield c
+
+
+@pytest.fixture
 def student(client):
     """A registered student: ``{"id", "name", "token", "headers"}``."""
     r = client.post("/api/students", json={"name": "Ada"})

@@ -11,14 +11,6 @@ from helpers import CounterSim, recv
 from server import protocol as P
 
 
-@pytest.fixture
-def ws_client(app_factory):
-    app = app_factory()
-    app.state.runtime.sims["counter"] = CounterSim
-    with TestClient(app) as c:
-        yield c
-
-
 def frames_until_done(ws) -> tuple[list[dict], dict]:
     frames = []
     while True:
@@ -495,7 +487,6 @@ def test_the_fast_frame_text_is_the_frame_models_text(state, delta):
 
 @pytest.mark.parametrize("sim_id", ["counter", *__import__("sims").SIMS])
 def test_the_fast_ready_text_is_the_ready_models_text(make_sim, sim_id):
-    from helpers import CounterSim
     from server.sessions import manifest_with
     sim = CounterSim({}) if sim_id == "counter" else make_sim(sim_id)
     sim.reset(None, 3)

@@ -6,21 +6,12 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from helpers import CounterSim, recv
+from helpers import recv
 from server import security
 from server.pacer import Turnstile
 from server.security import SecurityMiddleware, direct_socket
-
-
-@pytest.fixture
-def ws_client(app_factory):
-    app = app_factory()
-    app.state.runtime.sims["counter"] = CounterSim
-    with TestClient(app) as c:
-        yield c
 
 
 def test_the_query_is_read_as_the_router_reads_it(ws_client):

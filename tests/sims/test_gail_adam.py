@@ -7,7 +7,7 @@ from sims.learn import gail
 from sims.learn.gail import Adam
 
 
-@pytest.mark.parametrize("size", [3, gail.SMALL, 40])
+@pytest.mark.parametrize("size", [3, 7, gail.SMALL, 40])
 def test_adam_matches_torch_adam_at_every_size(size):
     rng = np.random.default_rng(size)
     x0 = rng.normal(size=size)

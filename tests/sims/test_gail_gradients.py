@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from sims.learn.gail import Adam, Discriminator, GaussianPolicy, clipped_objective
+from sims.learn.gail import Discriminator, GaussianPolicy, clipped_objective
 
 
 def torch_discriminator(D: Discriminator) -> list[torch.Tensor]:
@@ -92,17 +92,3 @@ def test_log_prob_gradient_matches_finite_differences():
     policy.params[:] = base
 
 
-def test_adam_matches_torch_adam():
-    rng = np.random.default_rng(5)
-    x0 = rng.normal(size=7)
-    grads = rng.normal(size=(30, 7)) * np.linspace(0.01, 10, 7)
-    ours = x0.copy()
-    opt = Adam(ours, lr=0.03)
-    ref = torch.tensor(x0, requires_grad=True)
-    torch_opt = torch.optim.Adam([ref], lr=0.03)
-    for g in grads:
-        opt.step(g)
-        ref.grad = torch.tensor(g)
-        torch_opt.step()
-        np.testing.assert_allclose(ours, ref.detach().numpy(), rtol=1e-12, atol=1e-14)
-    assert not np.allclose(ours, x0)
