@@ -1,10 +1,11 @@
 """Heavy sim steps on a worker thread (``Sim.threaded_step``, e.g. a GAIL round of tens of
 milliseconds): on the event loop, such a step would hold up every other session's frames.
 
-A pool shared by every session with a worker per core: a step's arithmetic is numpy calls
-that let go of the GIL (matrix products, element-wise passes over thousands of numbers), so
-two sessions' steps run on two cores at once, and a class starting together (a step queued
-per session) waits half as long for its first frames. One step at a time per session: its
+One worker shared by every session. A second was tried (a step's numpy calls let go of the
+GIL, so two sessions' rounds could overlap): on the 2-core target, 20 gail sessions at 5 fps
+then cost 18.3 ms of CPU a frame instead of 10.4 and got 76 frames/s instead of 100 — two
+threads passing the GIL back and forth between hundreds of small numpy calls a round, and
+competing with the event loop for the second core. One step at a time per session: its
 run task awaits each step before asking for the next. A step cancelled before it starts
 (pause, close) never runs; once running it cannot be stopped, so it finishes on its own and
 ``settle()`` waits for it before anything else touches the sim.
@@ -12,19 +13,12 @@ run task awaits each step before asking for the next. A step cancelled before it
 from __future__ import annotations
 
 import asyncio
-import os
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 
-def workers() -> int:
-    """A worker per core this process may run on."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-               else os.cpu_count() or 1)
-
-
-#: the step workers shared by every session of the process
-_pool = ThreadPoolExecutor(max_workers=workers(), thread_name_prefix="sim-step")
+#: the step worker shared by every session of the process
+_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-step")
 
 
 class ThreadedSteps:

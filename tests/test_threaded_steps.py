@@ -1,10 +1,7 @@
-"""Heavy steps share a pool with a worker per core: two sessions' steps run at once."""
+"""Heavy steps run on a worker thread: a step cancelled mid-way finishes, and settle says so."""
 import asyncio
 import threading
 
-import pytest
-
-from server import threaded_steps
 from server.threaded_steps import ThreadedSteps
 
 
@@ -19,23 +16,6 @@ class MeetingSim:
         self.barrier.wait(timeout=5)
         self.steps += 1
         return {"step": self.steps}
-
-
-def test_a_worker_per_core():
-    assert threaded_steps.workers() >= 1
-    assert threaded_steps._pool._max_workers == threaded_steps.workers()
-
-
-@pytest.mark.skipif(threaded_steps.workers() < 2, reason="one core: one worker")
-def test_two_sessions_step_at_once():
-    barrier = threading.Barrier(2)
-    sims = [MeetingSim(barrier), MeetingSim(barrier)]
-
-    async def both():
-        return await asyncio.gather(*(ThreadedSteps().step(s) for s in sims))
-
-    # on one worker the first step would wait at the barrier for the second forever (5 s)
-    assert asyncio.run(both()) == [{"step": 1}, {"step": 1}]
 
 
 def test_settle_waits_for_a_step_under_way():
