@@ -178,8 +178,9 @@ def test_without_viser_the_control_says_why(tmp_path, chromium):
         page = context.new_page()
         page.goto(f"{live.base}/")
         page.evaluate(CONTROL_PAGE, "bench")
-        page.wait_for_function(
-            "document.querySelector('#v3d-host .view3d').dataset.state === 'absent'")
+        # a selector, not wait_for_function: Playwright polls a predicate with eval, which the
+        # page's CSP refuses whenever the first check does not already hold
+        page.wait_for_selector("#v3d-host .view3d[data-state='absent']", timeout=20_000)
         assert page.is_disabled("#v3d-host .view3d-open")
         assert "--no-viser" in page.inner_text("#v3d-host .view3d-note")
         context.close()
