@@ -20,7 +20,7 @@ import heapq
 import itertools
 import logging
 import time
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol, TypeVar
 
 log = logging.getLogger("lecture.pacer")
 
@@ -111,18 +111,28 @@ def _resolve(fut: asyncio.Future) -> None:
         fut.set_result(None)
 
 
+_T = TypeVar("_T")
+
+
+def _of_running_loop(held: dict[asyncio.AbstractEventLoop, _T],
+                     make: Callable[[asyncio.AbstractEventLoop], _T]) -> _T:
+    """The running loop's entry of ``held``, made on first use (one per loop: tests run
+    several loops in one process; entries of closed loops are dropped then)."""
+    loop = asyncio.get_running_loop()
+    mine = held.get(loop)
+    if mine is None:
+        for old in [lp for lp in held if lp.is_closed()]:
+            del held[old]
+        mine = held[loop] = make(loop)
+    return mine
+
+
 _pacers: dict[asyncio.AbstractEventLoop, Pacer] = {}
 
 
 def pacer() -> Pacer:
-    """The running loop's pacer (one per loop: tests run several loops in one process)."""
-    loop = asyncio.get_running_loop()
-    held = _pacers.get(loop)
-    if held is None:
-        for old in [lp for lp in _pacers if lp.is_closed()]:
-            del _pacers[old]
-        held = _pacers[loop] = Pacer(loop)
-    return held
+    """The running loop's pacer."""
+    return _of_running_loop(_pacers, Pacer)
 
 
 class Turnstile:
@@ -197,10 +207,4 @@ _turnstiles: dict[asyncio.AbstractEventLoop, Turnstile] = {}
 
 def starts() -> Turnstile:
     """The running loop's turnstile for new sockets' starts."""
-    loop = asyncio.get_running_loop()
-    held = _turnstiles.get(loop)
-    if held is None:
-        for old in [lp for lp in _turnstiles if lp.is_closed()]:
-            del _turnstiles[old]
-        held = _turnstiles[loop] = Turnstile(loop)
-    return held
+    return _of_running_loop(_turnstiles, Turnstile)
