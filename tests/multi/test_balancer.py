@@ -158,9 +158,16 @@ def test_a_class_through_the_balancer_survives_losing_an_app_process_and_the_wor
                 break
             time.sleep(0.3)
         assert live["sessions"] == 4 and live["connected"] == 4
-        with engine.connect() as conn:
-            nodes = set(conn.execute(text("SELECT DISTINCT node FROM live_sessions")).scalars())
-        assert nodes == {"app1", "app2"}, "the balancer put every socket on one process"
+        # the process that answered counts its own sockets as they are now and the other's as
+        # that one last wrote them; the table itself holds all four once both have published
+        deadline = time.monotonic() + 10
+        while True:
+            with engine.connect() as conn:
+                nodes = list(conn.execute(text("SELECT node FROM live_sessions")).scalars())
+            if len(nodes) == 4 or time.monotonic() > deadline:
+                break
+            time.sleep(0.3)
+        assert set(nodes) == {"app1", "app2"}, f"the balancer put every socket on one process: {nodes}"
 
         # a 3-D scene is reached through the balancer at the process holding its session
         with students[5].sim("wind") as ws:
