@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from server import content
+from tests.browser.waiting import wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -20,7 +21,7 @@ def _settled(page) -> None:
     """Wait until every widget placeholder on the page has been mounted and every stylesheet
     has arrived (the page is not painted before its head stylesheets, so a student never sees
     the layout a script can measure before them)."""
-    page.wait_for_function(
+    wait_until(page,
         "() => [...document.querySelectorAll('.quiz-widget, .sim-widget, .lab-widget')]"
         ".every(el => el.dataset.state) && [...document.querySelectorAll('link[rel=stylesheet]')]"
         ".every(l => l.sheet)")
@@ -97,7 +98,7 @@ def test_pressing_run_shows_the_road_and_a_moving_car(page, live_server):
     widget = page.locator('.sim-widget[data-sim="road"]')
     run = widget.locator('button[data-action="run"]')
     run.wait_for()
-    page.wait_for_function(
+    wait_until(page,
         "() => { const b = document.querySelector('.sim-widget[data-sim=road] button[data-action=run]');"
         " return b && !b.disabled; }", timeout=READY_TIMEOUT_MS)
     canvas = widget.locator("canvas")
@@ -202,7 +203,7 @@ def test_every_control_the_prose_names_is_on_the_widget(page, live_server, chapt
 
     sim_id = content.chapter(chapter_id).sims[0]
     page.goto(f"{live_server}/chapters/{chapter_id}")
-    page.wait_for_function(
+    wait_until(page,
         f"() => {{ const b = document.querySelector('.sim-widget[data-sim={sim_id}] "
         "button[data-action=run]'); return b && !b.disabled; }", timeout=READY_TIMEOUT_MS)
     texts = page.locator(f'.sim-widget[data-sim="{sim_id}"]').evaluate(

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.browser.waiting import wait_until
+
 playwright = pytest.importorskip("playwright.sync_api")
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,7 +66,7 @@ def browser():
 
 def _submit_and_wait(page, widget, n_before: int):
     widget.locator('[data-action="submit"]').click()
-    page.wait_for_function(
+    wait_until(page,
         "([sel, n]) => document.querySelectorAll(sel).length > n && "
         "!document.querySelector('.lab-widget [data-action=submit]').disabled",
         arg=[".lab-widget .lab-history-item", n_before], timeout=20000)
@@ -118,7 +120,7 @@ def test_chapter_3_lab_grades_starter_then_reference(server, browser):
     reference = (ROOT / "labs" / "mean-vs-mode" / "reference.py").read_text()
     ta.fill(reference)
     ta.press("Control+Enter")                     # the keyboard shortcut submits
-    page.wait_for_function(
+    wait_until(page,
         "() => document.querySelectorAll('.lab-widget .lab-history-item').length >= 2 && "
         "!document.querySelector('.lab-widget [data-action=submit]').disabled", timeout=20000)
     assert widget.locator(".lab-score-value").inner_text() == "10 / 10"
@@ -129,7 +131,7 @@ def test_chapter_3_lab_grades_starter_then_reference(server, browser):
     # the draft survives a reload; history entries open old results
     page.reload()
     widget.locator("textarea.lab-code").wait_for()
-    page.wait_for_function("() => document.querySelectorAll('.lab-widget .lab-history-item').length >= 2")
+    wait_until(page, "() => document.querySelectorAll('.lab-widget .lab-history-item').length >= 2")
     assert widget.locator("textarea.lab-code").input_value() == reference
     widget.locator(".lab-history summary").click()
     widget.locator(".lab-history-item").last.click()

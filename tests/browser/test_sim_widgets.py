@@ -10,6 +10,7 @@ import pytest
 from playwright.sync_api import expect
 
 import sims
+from tests.browser.waiting import wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -40,8 +41,8 @@ def _ready(page, sim: str):
     expect(widget.locator('button[data-action="run"]')).to_be_enabled(timeout=READY_TIMEOUT_MS)
     canvas = widget.locator("canvas").first
     canvas.scroll_into_view_if_needed()
-    page.wait_for_function(f"() => ({DISTINCT})(document.querySelector("
-                           f"'.sim-widget[data-sim={sim}] canvas')) > 5")
+    wait_until(page, f"() => ({DISTINCT})(document.querySelector("
+               f"'.sim-widget[data-sim={sim}] canvas')) > 5")
     return widget, canvas
 
 
@@ -52,7 +53,7 @@ def _served(page, live_server: str, sim: str) -> dict:
 
 def _changes(page, sim: str, before: int, timeout: int = 20_000) -> None:
     """Wait until the canvas differs from the fingerprint ``before``."""
-    page.wait_for_function(
+    wait_until(page,
         f"([before]) => ({FINGERPRINT})(document.querySelector('.sim-widget[data-sim={sim}] "
         f"canvas')) !== before", arg=[before], timeout=timeout)
 
@@ -115,8 +116,8 @@ def test_denoise_sample_plays_the_batch_step_by_step(page, live_server):
     detail = widget.locator(".sim-detail")
     widget.locator('button[data-command="sample"]').click()
     expect(widget.locator('button[data-action="run"]')).to_have_text("Pause", timeout=30_000)
-    page.wait_for_function("() => /step [1-9]\\d*\\/\\d+/.test(document.querySelector("
-                           "'.sim-widget[data-sim=denoise] .sim-detail').textContent)", timeout=30_000)
+    wait_until(page, "() => /step [1-9]\\d*\\/\\d+/.test(document.querySelector("
+               "'.sim-widget[data-sim=denoise] .sim-detail').textContent)", timeout=30_000)
     first = detail.inner_text()
     page.wait_for_timeout(400)
     assert detail.inner_text() != first, "the batch does not move after Sample"
