@@ -6,7 +6,8 @@ session budget (200 sessions at 30 fps share one core, so a step should cost wel
 ``--sessions N`` measures instead the whole frame path in process: N ``SimSession``s of each
 sim at 30 fps over an in-memory socket (no network, no client), all sent ``reset`` and
 ``run`` at once — the server's CPU per frame delivered (process time), the first frame's
-delay after ``run`` and the gaps between frames, on the loop's clock.
+delay after ``run`` and the gaps between frames, on the loop's clock. The heap is frozen
+after each model load, as in a served process (``server.heap``).
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 import sims  # noqa: E402
+from server.heap import freeze_long_lived  # noqa: E402
 from sims.cache import ModelCache  # noqa: E402
 
 MODELS = Path(os.environ.get("LECTURE_TEST_MODELS", ROOT / ".cache" / "test-models"))
@@ -159,8 +161,9 @@ def main() -> None:
           f"(load average {os.getloadavg()[0]:.1f})")
     for sim_id in args.sim or [s for s in sims.all_sims() if s != "gail"]:
         cls = sims.load(sim_id)
-        r = asyncio.run(sessions(cls, cache.load_or_train(cls), args.sessions, args.seconds,
-                                 args.fps))
+        models = cache.load_or_train(cls)
+        freeze_long_lived()        # as a served process does after start-up and each model load
+        r = asyncio.run(sessions(cls, models, args.sessions, args.seconds, args.fps))
         print(f"{sim_id:8} {r['cpu_us_per_frame']:6.1f} µs CPU a frame | {r['frames_per_s']:6.0f}"
               f" frames/s | first frame p50 {r['first_p50_ms']:6.1f} ms p99 "
               f"{r['first_p99_ms']:6.1f} ms | gap p99 {r['gap_p99_ms']:6.1f} ms", flush=True)
