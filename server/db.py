@@ -144,6 +144,28 @@ def check_url(url: str) -> str:
 # transaction ends: commit, rollback, close, or a statement that left no transaction open.
 
 _WRITE = re.compile(r"\s*(INSERT|UPDATE|DELETE|REPLACE)\b", re.IGNORECASE)
+# the table a write statement names (SQLAlchemy's forms: INSERT [OR x] INTO t, REPLACE INTO t,
+# UPDATE [OR x] t, DELETE FROM t; the name bare or quoted)
+_TARGET = re.compile(r"\s*(?:(INSERT)(?:\s+OR\s+(\w+))?\s+INTO|REPLACE\s+INTO|UPDATE(?:\s+OR\s+\w+)?"
+                     r"|DELETE\s+FROM)\s+[\"`\[]?(\w+)", re.IGNORECASE)
+_UPSERT = re.compile(r"\bDO\s+UPDATE\b", re.IGNORECASE)
+#: the table of :func:`write_target` when a statement's table is not known: every table's
+ANY_TABLE = "*"
+
+
+def write_target(sql: str) -> tuple[str, bool]:
+    """``(table, edits)`` of a write statement: the table it names, and whether it may change
+    or remove rows already there (UPDATE, DELETE, REPLACE, an upsert) rather than only add new
+    ones (INSERT, also ``OR IGNORE`` / ``ON CONFLICT DO NOTHING``). A statement of another form
+    is an edit of :data:`ANY_TABLE`. (The schema has no triggers and no ``ON DELETE`` actions,
+    so a statement writes the table it names only.)"""
+    m = _TARGET.match(sql)
+    if m is None:
+        return ANY_TABLE, True
+    insert, conflict, table = m.groups()
+    adds_only = insert is not None and (conflict or "").upper() != "REPLACE" \
+        and not _UPSERT.search(sql)
+    return table.lower(), not adds_only
 _BUSY = re.compile(r"\s*PRAGMA\s+busy_timeout\s*=\s*(\d+)", re.IGNORECASE)
 
 
@@ -176,11 +198,15 @@ def connection_class(timeout: float) -> type[sqlite3.Connection]:
         #: write transactions ended (committed or rolled back) on every connection of this
         #: class, counted after each ends and while its lock is still held (one at a time)
         writes = 0
+        #: per table, ``(adding, editing)``: how many of those transactions wrote it only by
+        #: adding rows, and how many (also) by changing or deleting rows (:func:`write_target`)
+        table_writes: dict[str, tuple[int, int]] = {}
 
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
             self._holds = False
             self._wait = timeout
+            self._written: dict[str, bool] = {}    # this transaction's tables → edited
 
         def cursor(self, factory: Any = Cursor) -> Any:
             return super().cursor(factory)
@@ -189,11 +215,14 @@ def connection_class(timeout: float) -> type[sqlite3.Connection]:
             busy = _BUSY.match(sql)
             if busy:
                 self._wait = int(busy.group(1)) / 1000
-            if not self._holds and _WRITE.match(sql):
-                if not lock.acquire(timeout=self._wait):
-                    raise sqlite3.OperationalError("database is locked (another writer of "
-                                                   "this process held it too long)")
-                self._holds = True
+            if _WRITE.match(sql):
+                if not self._holds:
+                    if not lock.acquire(timeout=self._wait):
+                        raise sqlite3.OperationalError("database is locked (another writer "
+                                                       "of this process held it too long)")
+                    self._holds = True
+                table, edits = write_target(sql)
+                self._written[table] = self._written.get(table, False) or edits
 
         def _after(self) -> None:
             if self._holds and not self.in_transaction:   # autocommit, or the write failed
@@ -202,6 +231,11 @@ def connection_class(timeout: float) -> type[sqlite3.Connection]:
         def _release(self) -> None:
             if self._holds:
                 self._holds = False
+                counts = Connection.table_writes
+                for table, edited in self._written.items():
+                    adding, editing = counts.get(table, (0, 0))
+                    counts[table] = (adding, editing + 1) if edited else (adding + 1, editing)
+                self._written = {}
                 Connection.writes += 1
                 lock.release()
 
@@ -284,6 +318,15 @@ class Database:
         process writes a SQLite database (SPEC §11: several processes share PostgreSQL)."""
         cls = self._sqlite_class
         return None if cls is None else cls.writes  # type: ignore[attr-defined]
+
+    def table_writes(self) -> dict[str, tuple[int, int]] | None:
+        """Like :meth:`writes`, per table: ``{table: (adding, editing)}``, the write
+        transactions ended that only added rows to it, and those that changed or deleted rows
+        of it (a table not named: none yet; :data:`ANY_TABLE`: statements of a form not
+        recognised, which may have written any table). A copy, taken before the statements
+        whose result it stamps. None on PostgreSQL."""
+        cls = self._sqlite_class
+        return None if cls is None else dict(cls.table_writes)  # type: ignore[attr-defined]
 
 
 async def get_db(request: Request) -> AsyncIterator[Session]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+from typing import Callable
 
 from .. import content
 from ..labs.registry import registry
@@ -34,45 +35,68 @@ def items() -> list[tuple[str, str, float]]:
     return quizzes + labs
 
 
+def _ids() -> tuple[list[str], list[str]]:
+    return ([q.id for q in content.quizzes()],
+            [lab.id for lab in sorted(registry().all(), key=lambda l: l.chapter)])
+
+
+def row(s: dict, quiz_ids: list[str], lab_ids: list[str]) -> dict:
+    """One student of :func:`rows`."""
+    marks = {q: 1 if s["quizzes"].get(q, {}).get("first_correct") else 0 for q in quiz_ids}
+    best = {lab: float(s["labs"][lab]["best"]) if lab in s["labs"] else 0.0 for lab in lab_ids}
+    total = round(sum(marks.values()) + sum(best.values()), 4)
+    return {"id": s["id"], "name": s["name"], "email": s["email"] or "",
+            "scores": {**marks, **best}, "total": total}
+
+
 def rows(progress: list[dict]) -> list[dict]:
     """Per student of ``progress`` (:func:`~server.instructor.progress.class_progress`): quiz
     first-attempt marks (1/0), each lab's best score, and the total."""
-    quiz_ids = [q.id for q in content.quizzes()]
-    lab_ids = [lab.id for lab in sorted(registry().all(), key=lambda l: l.chapter)]
-    out = []
-    for s in progress:
-        marks = {q: 1 if s["quizzes"].get(q, {}).get("first_correct") else 0 for q in quiz_ids}
-        best = {lab: float(s["labs"][lab]["best"]) if lab in s["labs"] else 0.0 for lab in lab_ids}
-        total = round(sum(marks.values()) + sum(best.values()), 4)
-        out.append({"id": s["id"], "name": s["name"], "email": s["email"] or "",
-                    "scores": {**marks, **best}, "total": total})
-    return out
+    quiz_ids, lab_ids = _ids()
+    return [row(s, quiz_ids, lab_ids) for s in progress]
 
 
-def _write(table: list[list]) -> str:
+def _line(cells: list) -> str:
     buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\r\n", quoting=csv.QUOTE_MINIMAL)
-    for row in table:
-        writer.writerow([safe(c) for c in row])
-    return "\ufeff" + buf.getvalue()
+    csv.writer(buf, lineterminator="\r\n", quoting=csv.QUOTE_MINIMAL).writerow(
+        [safe(c) for c in cells])
+    return buf.getvalue()
 
 
-def plain(progress: list[dict]) -> str:
-    ids = [i for i, _, _ in items()]
-    table: list[list] = [["id", "name", "email", *ids, "total"]]
-    for r in rows(progress):
-        table.append([r["id"], r["name"], r["email"], *(r["scores"][i] for i in ids), r["total"]])
-    return _write(table)
+def plain_head() -> str:
+    return _line(["id", "name", "email", *(i for i, _, _ in items()), "total"])
 
 
-def canvas(progress: list[dict]) -> str:
+def plain_line(s: dict) -> str:
+    """A student's row of :func:`plain` (``s``: their progress)."""
+    quiz_ids, lab_ids = _ids()
+    r = row(s, quiz_ids, lab_ids)
+    return _line([r["id"], r["name"], r["email"], *(r["scores"][i] for i in quiz_ids + lab_ids),
+                  r["total"]])
+
+
+def canvas_head() -> str:
+    its = items()
+    return _line(["Student", "ID", "SIS User ID", "SIS Login ID", "Section",
+                  *(f"{title} ({i})" for i, title, _ in its)]) \
+        + _line(["Points Possible", "", "", "", "", *(p for _, _, p in its)])
+
+
+def canvas_line(s: dict) -> str:
+    """A student's row of :func:`canvas`."""
+    quiz_ids, lab_ids = _ids()
+    r = row(s, quiz_ids, lab_ids)
+    return _line([r["name"], r["id"], r["email"], r["email"], "",
+                  *(r["scores"][i] for i in quiz_ids + lab_ids)])
+
+
+def plain(progress: list[dict], line: Callable[[dict], str] = plain_line) -> str:
+    """One row per student: id, name, email, each item (:func:`items`), total. ``line``: how
+    a student's row is made (e.g. kept per student)."""
+    return "\ufeff" + plain_head() + "".join(line(s) for s in progress)
+
+
+def canvas(progress: list[dict], line: Callable[[dict], str] = canvas_line) -> str:
     """Canvas's gradebook import: Student, ID, SIS User ID, SIS Login ID, Section, then one
     ``Title (id)`` column per item, a ``Points Possible`` row first."""
-    its = items()
-    table: list[list] = [["Student", "ID", "SIS User ID", "SIS Login ID", "Section",
-                          *(f"{title} ({i})" for i, title, _ in its)],
-                         ["Points Possible", "", "", "", "", *(p for _, _, p in its)]]
-    for r in rows(progress):
-        table.append([r["name"], r["id"], r["email"], r["email"], "",
-                      *(r["scores"][i] for i, _, _ in its)])
-    return _write(table)
+    return "\ufeff" + canvas_head() + "".join(line(s) for s in progress)

@@ -1,18 +1,15 @@
 """The whole class's progress in a handful of queries (no query per student)."""
 from __future__ import annotations
 
-import threading
 from collections import defaultdict
 from datetime import datetime, timezone
-from typing import Any, Callable, Iterable, TypeVar
+from typing import Iterable
 
 from sqlalchemy import Connection, String, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from .. import content
-from ..db import ChapterVisit, Database, QuizAttempt, SimRun, Student, Submission
-
-T = TypeVar("T")
+from ..db import ChapterVisit, QuizAttempt, SimRun, Student, Submission
 
 
 def _utc(moment: datetime | str | None) -> datetime | None:
@@ -99,56 +96,12 @@ def with_unwritten(progress: list[dict], unwritten: Iterable[tuple[str, int]]) -
     return out
 
 
-class ProgressCache:
-    """What the dashboard reads of the class (``key``: the progress, the item analysis, the
-    gradebooks), each kept while the database's :meth:`~server.db.Database.writes` count
-    stands still: a dashboard polled by several tabs, and the gradebook read right after the
-    roster, cost one set of statements until something is written. Nothing is kept where the
-    count is unknown (PostgreSQL: other processes write too)."""
-
-    def __init__(self) -> None:
-        self._entries: dict[str, tuple[int, Any]] = {}
-        self._lock = threading.RLock()   # a value may be made of another (the gradebook)
-
-    def get(self, database: Database, compute: Callable[[], T], key: str = "progress") -> T:
-        """The kept value of ``key``, or ``compute()`` (kept when the count is known)."""
-        count = database.writes()        # taken before the statements: see Database.writes
-        entry = self._entries.get(key)
-        if count is not None and entry is not None and entry[0] == count:
-            return entry[1]
-        with self._lock:                 # one computation at a time; a second caller reuses it
-            count = database.writes()
-            entry = self._entries.get(key)
-            if count is not None and entry is not None and entry[0] == count:
-                return entry[1]
-            value = compute()
-            if count is not None:
-                self._entries[key] = (count, value)
-            return value
-
-
-def progress_cache(state) -> ProgressCache:  # noqa: ANN001 - the app's state
-    """The app's :class:`ProgressCache` (``app.state.progress_cache``, made on first use)."""
-    cache = getattr(state, "progress_cache", None)
-    if cache is None:
-        cache = state.progress_cache = ProgressCache()
-    return cache
-
-
-def class_progress(db: Session, unwritten_visits: Iterable[tuple[str, int]] = (),
-                   cache: ProgressCache | None = None, database: Database | None = None
-                   ) -> list[dict]:
-    """One dict per student (registration order): identity and progress. ``unwritten_visits``:
-    (student, chapter) opened but not written yet, taken before these statements run. With a
-    ``cache`` (and its ``database``) the stored part may be a list other callers share: read
-    it, do not change it."""
+def class_progress(db: Session, unwritten_visits: Iterable[tuple[str, int]] = ()) -> list[dict]:
+    """One dict per student (registration order): identity and progress, read in full.
+    ``unwritten_visits``: (student, chapter) opened but not written yet, taken before these
+    statements run. (The server reads through :class:`~.classview.ClassView` where it can.)"""
     unwritten = list(unwritten_visits)
-
-    def compute() -> list[dict]:
-        return stored_progress(db.connection())
-    stored = cache.get(database, compute) if cache is not None and database is not None \
-        else compute()
-    return with_unwritten(stored, unwritten)
+    return with_unwritten(stored_progress(db.connection()), unwritten)
 
 
 def first_choices(conn: Connection) -> list[tuple[str, int]]:
@@ -162,21 +115,22 @@ def first_choices(conn: Connection) -> list[tuple[str, int]]:
     return out
 
 
-def item_analysis(db: Session, cache: ProgressCache | None = None,
-                  database: Database | None = None) -> list[dict]:
-    """Per quiz: how the first attempts split over the choices, with the key (kept in
-    ``cache`` while nothing is written, like :func:`class_progress`)."""
-    def compute() -> list[dict]:
-        return _items(first_choices(db.connection()))
-    return cache.get(database, compute, "items") if cache is not None and database is not None \
-        else compute()
+def item_analysis(db: Session) -> list[dict]:
+    """Per quiz: how the first attempts split over the choices, with the key (read in full)."""
+    return items_of_counts(quiz_counts(first_choices(db.connection())))
 
 
-def _items(firsts: list[tuple[str, int]]) -> list[dict]:
+def quiz_counts(firsts: Iterable[tuple[str, int]]) -> dict[str, list[int]]:
+    """Per quiz of the course, the first attempts ``(quiz_id, choice)`` per choice."""
     counts: dict[str, list[int]] = {q.id: [0] * len(q.choices) for q in content.quizzes()}
     for quiz, choice in firsts:
-        if quiz in counts and 0 <= choice < len(counts[quiz]):
-            counts[quiz][choice] += 1
+        c = counts.get(quiz)
+        if c is not None and 0 <= choice < len(c):
+            c[choice] += 1
+    return counts
+
+
+def items_of_counts(counts: dict[str, list[int]]) -> list[dict]:
     out = []
     for q in content.quizzes():
         c = counts[q.id]

@@ -19,7 +19,8 @@ from .. import content
 from ..auth import require_instructor
 from ..db import Student, Submission, get_db
 from ..instructor import gradebook
-from ..instructor.progress import class_progress, item_analysis, progress_cache
+from ..instructor.classview import class_view, students_json
+from ..instructor.progress import class_progress, item_analysis, with_unwritten
 from ..instructor.regrade import Busy, Regrades
 from ..instructor.roster import RosterInvalid, import_roster, reissue
 from ..labs.registry import registry
@@ -199,15 +200,20 @@ def students(request: Request, db: Session = Depends(get_db)) -> Response:
     """Every student with progress: chapters opened, runs per sim, quizzes (the first
     attempt's choice), and per lab the number of submissions and the best score."""
     state = request.app.state
-    progress = class_progress(db, visit_recorder(state).pending(), progress_cache(state), state.db)
+    unwritten = visit_recorder(state).pending()      # taken before the statements
+    view = class_view(state)
+    snap = view.snapshot(state.db, db.connection)
+    progress = with_unwritten(snap.progress, unwritten) if snap is not None \
+        else class_progress(db, unwritten)
     # the few course rows through the model; the students' rows are already of its types
     # (progress.stored_progress), so they are written as they are: the same JSON, without
-    # validating a few thousand values on every poll
+    # validating a few thousand values on every poll (and each kept while it is current)
     head = _ROSTER.dump_python(_ROSTER.validate_python(
         {"join_code": state.join_code, "labs": _labs(), "students": [],
          "chapters": [{"id": c.id, "title": c.title, "sims": c.sims, "lab": c.lab,
                        "quiz": c.quiz} for c in content.chapters()]}), mode="json")
-    return Response(to_json({**head, "students": progress}), media_type="application/json")
+    body = students_json(head, progress, view.json if snap is not None else to_json)
+    return Response(body, media_type="application/json")
 
 
 class QuizItems(BaseModel):
@@ -224,10 +230,19 @@ class QuizItems(BaseModel):
     correct_share: float
 
 
+_ITEMS = TypeAdapter(list[QuizItems])
+
+
 @router.get("/quizzes", response_model=list[QuizItems])
-def quizzes(request: Request, db: Session = Depends(get_db)) -> list[dict]:
+def quizzes(request: Request, db: Session = Depends(get_db)) -> Response:
     """Item analysis: per quiz, how the students' first attempts split over the choices."""
-    return item_analysis(db, progress_cache(request.app.state), request.app.state.db)
+    state = request.app.state
+    view = class_view(state)
+    snap = view.snapshot(state.db, db.connection)
+    items = snap.items if snap is not None else item_analysis(db)
+    body = view.texts.get("items", items,       # written as the model writes it; kept with it
+                          lambda: _ITEMS.dump_json(_ITEMS.validate_python(items)))
+    return Response(body, media_type="application/json")
 
 
 # ---- submissions and regrade ----------------------------------------------------------------
@@ -442,12 +457,17 @@ def gradebook_csv(request: Request, format: Literal["plain", "canvas"] = "plain"
     """One row per student: id, name, email, each quiz (1 if the first attempt was right),
     each lab's best score, total. ``?format=canvas`` writes Canvas's import columns."""
     state = request.app.state
-    cache = progress_cache(state)
-
-    def write() -> str:
-        progress = class_progress(db, (), cache, state.db)
-        return gradebook.canvas(progress) if format == "canvas" else gradebook.plain(progress)
-    text = cache.get(state.db, write, f"gradebook-{format}")
+    view = class_view(state)
+    snap = view.snapshot(state.db, db.connection)
+    if snap is None:
+        progress = class_progress(db)
+        text = gradebook.canvas(progress) if format == "canvas" else gradebook.plain(progress)
+    elif format == "canvas":
+        text = view.texts.get("canvas", snap.progress,
+                              lambda: gradebook.canvas(snap.progress, view.canvas_line))
+    else:
+        text = view.texts.get("plain", snap.progress,
+                              lambda: gradebook.plain(snap.progress, view.plain_line))
     name = "gradebook-canvas.csv" if format == "canvas" else "gradebook.csv"
     return Response(text.encode("utf-8"), media_type="text/csv; charset=utf-8",
                     headers={"Content-Disposition": f'attachment; filename="{name}"',

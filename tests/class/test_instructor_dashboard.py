@@ -5,22 +5,24 @@ cheaper statements, the cache kept between writes and the JSON written without t
 must never show a stale or different dashboard."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import random
-from collections import defaultdict
+from collections import Counter, defaultdict
 from datetime import datetime, timedelta, timezone
 
 import pytest
 from pydantic import TypeAdapter
-from sqlalchemy import case, event, func, insert, select, update
+from sqlalchemy import case, delete, event, func, insert, select, update
 
 from server import content
 from server.auth import hash_token
 from server.db import ChapterVisit, QuizAttempt, SimRun, Student, Submission, utcnow
 from server.instructor import gradebook
-from server.instructor.progress import ProgressCache
 from server.labs.registry import registry
 from server.routers.chapters import visit_recorder
+from server.routers.sims import _record_runs
 from server.routers.instructor import QuizItems, Roster, _labs
 from tests.labs.conftest import source
 
@@ -118,9 +120,34 @@ def same_json(got: bytes, want: bytes, database_url) -> None:
 
 
 def reference_gradebook(client, fmt: str) -> str:
+    """The gradebook as first written: the whole table through one csv writer."""
     with client.app.state.db.session() as db:
         progress = reference_progress(db)
-    return gradebook.canvas(progress) if fmt == "canvas" else gradebook.plain(progress)
+    quiz_ids = [q.id for q in content.quizzes()]
+    lab_ids = [lab.id for lab in sorted(registry().all(), key=lambda l: l.chapter)]
+    its = gradebook.items()
+    rows = []
+    for s in progress:
+        marks = {q: 1 if s["quizzes"].get(q, {}).get("first_correct") else 0 for q in quiz_ids}
+        best = {lab: float(s["labs"][lab]["best"]) if lab in s["labs"] else 0.0 for lab in lab_ids}
+        rows.append({"id": s["id"], "name": s["name"], "email": s["email"] or "",
+                     "scores": {**marks, **best},
+                     "total": round(sum(marks.values()) + sum(best.values()), 4)})
+    if fmt == "canvas":
+        table: list[list] = [["Student", "ID", "SIS User ID", "SIS Login ID", "Section",
+                              *(f"{title} ({i})" for i, title, _ in its)],
+                             ["Points Possible", "", "", "", "", *(p for _, _, p in its)]]
+        table += [[r["name"], r["id"], r["email"], r["email"], "",
+                   *(r["scores"][i] for i, _, _ in its)] for r in rows]
+    else:
+        table = [["id", "name", "email", *(i for i, _, _ in its), "total"]]
+        table += [[r["id"], r["name"], r["email"], *(r["scores"][i] for i, _, _ in its),
+                   r["total"]] for r in rows]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\r\n", quoting=csv.QUOTE_MINIMAL)
+    for row in table:
+        writer.writerow([gradebook.safe(c) for c in row])
+    return "\ufeff" + buf.getvalue()
 
 
 def assert_dashboard_is_the_definition(client) -> None:
@@ -221,6 +248,39 @@ def test_the_dashboard_equals_its_definition_after_every_kind_of_change(client):
                   .values(score=0.1, regraded_at=utcnow()))
         s.commit()
     assert_dashboard_is_the_definition(client)
+    # sim runs: a first run of a sim, then counted up in place
+    for _ in range(2):
+        _record_runs(client.app.state.db.session, Counter({(ada["id"], "road"): 2}))
+        assert_dashboard_is_the_definition(client)
+    # the newcomer's first answer and submission (a student the view added row by row)
+    newcomer = client.post("/api/students", json={"name": "Late"}).json()
+    late = {"Authorization": f"Bearer {newcomer['token']}"}
+    assert client.post("/api/quizzes/q0/answers", json={"choice": 2}, headers=late).status_code == 200
+    assert client.post("/api/labs/mean-vs-mode/submissions", json={"code": REF},
+                       headers=late).status_code == 201
+    assert_dashboard_is_the_definition(client)
+    # rows deleted: a submission (its student's best falls back), an attempt (the first choice
+    # moves to the next), a visit, a student's sim runs
+    with client.app.state.db.engine.begin() as conn:
+        best = conn.execute(select(Submission.id).where(Submission.student_id == bob["id"])
+                            .order_by(Submission.score.desc())).scalars().first()
+        conn.execute(delete(Submission).where(Submission.id == best))
+    assert_dashboard_is_the_definition(client)
+    with client.app.state.db.engine.begin() as conn:
+        first = conn.scalar(select(func.min(QuizAttempt.id)).where(QuizAttempt.student_id == ada["id"]))
+        conn.execute(delete(QuizAttempt).where(QuizAttempt.id == first))
+    assert_dashboard_is_the_definition(client)
+    with client.app.state.db.engine.begin() as conn:
+        conn.execute(delete(ChapterVisit).where(ChapterVisit.student_id == bob["id"]))
+        conn.execute(delete(SimRun).where(SimRun.student_id == ada["id"]))
+    assert_dashboard_is_the_definition(client)
+    # a student removed with all their rows
+    gone = cls[3]["id"]
+    with client.app.state.db.engine.begin() as conn:
+        for table in (ChapterVisit, SimRun, QuizAttempt, Submission):
+            conn.execute(delete(table).where(table.student_id == gone))
+        conn.execute(delete(Student).where(Student.id == gone))
+    assert_dashboard_is_the_definition(client)
 
 
 def count_statements(client):
@@ -254,32 +314,6 @@ def test_the_progress_is_read_again_only_after_a_write(client, database_url):
     body = client.get("/api/instructor/students", headers=INSTRUCTOR).json()
     assert [s for s in seen if "quiz_attempts" in s]
     assert body["students"][0]["quizzes"]["q0"]["attempts"] >= 1
-
-
-class Counting:
-    """A database whose write count a test moves."""
-
-    def __init__(self) -> None:
-        self.count: int | None = 0
-
-    def writes(self) -> int | None:
-        return self.count
-
-
-def test_a_result_read_while_a_write_landed_is_not_kept_as_current():
-    db, cache, calls = Counting(), ProgressCache(), []
-
-    def compute() -> list[dict]:
-        calls.append(1)
-        if len(calls) == 1:
-            db.count = 1                 # a commit while the statements run
-        return [{"n": len(calls)}]
-    assert cache.get(db, compute) == [{"n": 1}]
-    assert cache.get(db, compute) == [{"n": 2}]      # kept under the count before: stale
-    assert cache.get(db, compute) == [{"n": 2}]      # now current, and kept
-    db.count = None                                  # unknown (PostgreSQL): never kept
-    assert cache.get(db, compute) == [{"n": 3}]
-    assert cache.get(db, compute) == [{"n": 4}]
 
 
 @BOTH
