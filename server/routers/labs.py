@@ -17,12 +17,14 @@ import weakref
 from concurrent.futures import Future
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response
+from fastapi.security import HTTPAuthorizationCredentials
 from starlette.concurrency import run_in_threadpool
 from sqlalchemy import select
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from ..auth import Principal, current_student, current_student_or_instructor
+from ..auth import (Principal, bearer, caller_or_401, current_student,
+                    current_student_or_instructor, token_of)
 from ..db import Student, Submission, get_db
 from ..grader import SandboxUnavailable
 from ..grader.limits import CodeProblem
@@ -120,16 +122,14 @@ def get_lab(lab_id: str, labs: Registry = Depends(get_registry)) -> LabDetail:
                                    "queue is full",
                               _503="the sandboxed grader or the database is unavailable"))
 async def submit(lab_id: str, body: SubmissionIn, request: Request,
-                 student: Student = Depends(current_student),
-                 auth_db: Session = Depends(get_db),
+                 creds: HTTPAuthorizationCredentials | None = Depends(bearer),
                  labs: Registry = Depends(get_registry),
                  grader: Runner | None = Depends(get_grader),
                  service: LabService = Depends(get_lab_service)) -> LabResult:
     """Grade ``code`` in the sandbox and return the result (stored before it is returned)."""
-    # The token lookup's session (shared with current_student) would otherwise hold a pooled
-    # connection for the whole grading; hand it back now. Storage opens its own session.
-    student_id = student.id
-    auth_db.close()
+    # the caller from the token cache on the event loop (else one statement on a worker
+    # thread): no ORM session, no pooled connection held, no thread hop once cached
+    student_id = (await caller_or_401(request, token_of(creds))).id
     lab = _lab(labs, lab_id)
     try:
         limits_of(grader).check_code(body.code)

@@ -22,7 +22,11 @@ milliseconds per submission, in the process that spends it:
   POSTed one at a time, and the CPU per submission of the web (uvicorn) process itself beside
   that of every process below it (the grading process, its zygote and the children): what the
   trusted grading work leaves on the web process's one core; beside it, in the same run, the
-  old way (the web process owning the grader and running the hidden tests itself).
+  old way (the web process owning the grader and running the hidden tests itself);
+* ``--saturation [--spy]``: the real server as served, ``bench_grading``'s 16 clients back to
+  back, and the CPU of one graded submission in every process and thread, user and system
+  apart (``bench_grading_saturation``); ``--spy`` splits each thread's share by function
+  (py-spy samples).
 
 The machine is shared: the figures are medians (sandbox) or means (HTTP) over --runs; the
 load average is printed beside them.
@@ -337,7 +341,14 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=2.0,
                     help="with --compare: submissions a second per client (0 = back to back)")
     ap.add_argument("--per-client", type=int, default=20)
+    ap.add_argument("--saturation", action="store_true",
+                    help="16 clients back to back, CPU per graded submission in every process")
+    ap.add_argument("--spy", action="store_true", help="with --saturation: py-spy splits")
     args = ap.parse_args()
+    if args.saturation:
+        import bench_grading_saturation as sat
+        sat.report(sat.measure(args.lab, 16, args.per_client, spy=args.spy))
+        return
     if args.compare:
         load0 = os.getloadavg()[0]
         rows = compare_http(args.lab, 16, args.per_client, args.rate)
