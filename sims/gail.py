@@ -14,6 +14,7 @@ distributions agree, not merely their means.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -71,6 +72,25 @@ def rollout(act, n: int, rng: np.random.Generator, cfg: GailConfig) -> tuple[np.
         actions.append(a)
         s = s + cfg.dt * a
     return np.column_stack(states), np.column_stack(actions)
+
+
+def policy_rollout(policy: GaussianPolicy, n: int, rng: np.random.Generator,
+                   cfg: GailConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``rollout(policy.sample, n, rng, cfg)``, the same numbers at a third of the cost: the
+    normals that the start and then each step draw, n at a time, come from one draw (the same
+    stream in the same order), and each step's arithmetic is ``sample``'s."""
+    T = cfg.horizon
+    noise = rng.standard_normal((T + 1, n))
+    theta0, theta1, log_sigma = policy.params.tolist()
+    spread = noise[1:]
+    spread *= math.exp(log_sigma)        # σ·ε of every step
+    states, actions = np.empty((T, n)), np.empty((T, n))
+    s = cfg.start[0] + cfg.start[1] * noise[0]
+    for t in range(T):
+        states[t] = s
+        a = np.add(theta0 + theta1 * s, spread[t], out=actions[t])
+        s = s + cfg.dt * a
+    return states.T.copy(), actions.T.copy()
 
 
 def expert(cfg: GailConfig):
@@ -180,16 +200,18 @@ class GailSim(Sim):
 
     def _sample(self) -> None:
         """Roll out the current policy: the batch the dots show and the next steps use."""
-        S, A = rollout(self.policy.sample, self.cfg.episodes_per_round, self.rng, self.cfg)
+        S, A = policy_rollout(self.policy, self.cfg.episodes_per_round, self.rng, self.cfg)
         self.S, self.A = S, A
 
     def train_d(self, steps: int | None = None) -> dict:
         """Fit D to the expert pairs vs the current policy pairs; measure on fresh pairs."""
         cfg = self.cfg
         pick = self.rng.permutation(len(self.z_expert))
-        self.D.train(self.z_expert[pick], pairs(self.S, self.A), steps or cfg.d_steps)
+        z_policy = pairs(self.S, self.A)
+        # D trains on as many expert pairs as there are policy pairs: the first of ``pick``
+        self.D.train(self.z_expert[pick[:len(z_policy)]], z_policy, steps or cfg.d_steps)
         self.d_trained = True
-        fresh = pairs(*rollout(self.policy.sample, cfg.heldout_episodes, self.rng, cfg))
+        fresh = pairs(*policy_rollout(self.policy, cfg.heldout_episodes, self.rng, cfg))
         acc = self.D.accuracy(self.z_heldout, fresh)
         dist = energy_distance(fresh, self.z_heldout, self.heldout_spread)
         self.accuracy_history.append(r4(acc))

@@ -314,7 +314,12 @@ class GaussianPolicy:
             + math.exp(log_sigma) * rng.standard_normal(np.shape(s))
 
     def log_prob(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return self.log_prob_grad(s, a)[0]
+        """log π(a | s) (N,): ``log_prob_grad``'s first value, the same operations, without
+        the gradient."""
+        s = np.asarray(s, dtype=np.float64)
+        theta0, theta1, log_sigma = self.params
+        u = (np.asarray(a, dtype=np.float64) - (theta0 + theta1 * s)) * np.exp(-log_sigma)
+        return -0.5 * (u * u) - (log_sigma + LOG_SQRT_2PI)
 
     def log_prob_grad(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """log π(a | s) (N,) and its gradient with respect to ``params`` (3, N)."""
@@ -417,9 +422,10 @@ def policy_gradient_step(policy: GaussianPolicy, s: np.ndarray, a: np.ndarray, r
     normalised. Returns the surrogate objective of the last epoch (for logging)."""
     G = returns_to_go(r, cfg.gamma)
     adv = G - G.mean(axis=0, keepdims=True)
-    if adv.std() <= 1e-9 * (1.0 + np.abs(G).mean()):
+    spread = adv.std()
+    if spread <= 1e-9 * (1.0 + np.abs(G).mean()):
         return 0.0  # a reward that never varies says nothing; round-off must not steer Adam
-    adv = (adv / adv.std()).ravel()
+    adv = (adv / spread).ravel()
     s, a = s.ravel(), a.ravel()
     surrogate = ClippedObjective(s, a, adv, policy.log_prob(s, a), cfg.clip_coef)
     objective = 0.0
@@ -448,7 +454,8 @@ def mean_distance(p: np.ndarray, q: np.ndarray, same: bool = False) -> float:
     The N·M distances are worked out in float32 (each within about 1e-7 of its float64 value,
     at a third of the cost), row by row against all of q (a contiguous, vectorised loop; an
     ``outer`` is not), each row of M summed in float32 and the N row sums in float64."""
-    p32, q32 = np.asarray(p, np.float32).T, np.asarray(q, np.float32).T   # (d, N), (d, M)
+    # (d, N), (d, M), each coordinate contiguous: the loops below then run vectorised
+    p32, q32 = (np.ascontiguousarray(np.asarray(x, np.float32).T) for x in (p, q))
     sq = np.subtract(p32[0][:, None], q32[0])   # squared distances, one coordinate at a time
     sq *= sq
     d = np.empty_like(sq)
