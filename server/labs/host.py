@@ -31,12 +31,13 @@ import sys
 import threading
 import time
 from concurrent.futures import Future, TimeoutError as FutureTimeout
+from datetime import datetime
 from typing import Any
 
 from server.childproc import PACKAGE_ROOT, Spawned, child_env
 from server.grader import Limits, SandboxUnavailable
 from server.labs.hostlink import pack, read_messages
-from server.labs.models import LabResult
+from server.labs.models import Graded, LabResult
 from server.labs.registry import Lab
 
 log = logging.getLogger(__name__)
@@ -54,6 +55,16 @@ REPLY_TIMEOUT = 60.0
 RESTART_WAIT = 30.0
 #: longest pause between attempts to start a grading process that keeps failing
 MAX_BACKOFF = 30.0
+
+
+def _graded(reply: dict) -> Graded:
+    """A ``done`` answer: the result's JSON as it came, with the fields sent beside it."""
+    body = bytes(reply["result"])
+    try:
+        return Graded(body, reply["status"], float(reply["score"]), float(reply["max_score"]),
+                      datetime.fromisoformat(reply["created_at"]))
+    except (KeyError, TypeError, ValueError):   # an answer without them: read them from the JSON
+        return Graded.of(LabResult.model_validate_json(body))
 
 
 class HostLost(Exception):
@@ -292,6 +303,12 @@ class GradingHost:
 
     def grade(self, lab: Lab, code: str, *, student_id: str, submission_id: str,
               seed: int | None = None) -> LabResult:
+        """:meth:`grade_json`'s result as a LabResult."""
+        return self.grade_json(lab, code, student_id=student_id, submission_id=submission_id,
+                               seed=seed).result()
+
+    def grade_json(self, lab: Lab, code: str, *, student_id: str, submission_id: str,
+                   seed: int | None = None) -> Graded:
         """Grade on the grading process (hidden inputs drawn from ``seed``). A grading process
         that ends under the submission is replaced and the submission sent once more; a
         second loss, a sandbox that failed twice there, or no grading process within
@@ -314,7 +331,7 @@ class GradingHost:
                 continue
             kind = reply.get("t")
             if kind == "done":
-                return LabResult.model_validate_json(reply["result"])
+                return _graded(reply)
             if kind == "unavailable":
                 raise SandboxUnavailable(str(reply.get("message")))
             raise RuntimeError(f"the grading process could not grade submission "

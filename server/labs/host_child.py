@@ -112,7 +112,9 @@ class Host:
             return {"t": "failed", "id": job, "message": f"{type(e).__name__}: {e}"}
         finally:
             self.tell_status()
-        return {"t": "done", "id": job, "result": result.model_dump_json().encode()}
+        return {"t": "done", "id": job, "result": result.model_dump_json().encode(),
+                "status": result.status, "score": result.score, "max_score": result.max_score,
+                "created_at": result.created_at.isoformat()}
 
     def serve(self, parent: int) -> None:
         """Grade until the app says stop or goes away."""

@@ -1,6 +1,7 @@
 """The lab result (SPEC §7) — what the API returns, the database stores and the CLI prints."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
 
@@ -38,6 +39,26 @@ class LabResult(BaseModel):
     """data for the result panel's plot (e.g. the DAgger drift per round)"""
     message: str | None = None
     """a one-line summary for status error/rejected"""
+
+
+@dataclass(frozen=True)
+class Graded:
+    """A graded result as the grading process sent it: its JSON (the 201's body and the
+    stored row, as they are) and the few fields the row needs beside it, so the web process
+    neither validates nor re-encodes what the grading process built and encoded."""
+    body: bytes
+    status: Status
+    score: float
+    max_score: float
+    created_at: datetime
+
+    @classmethod
+    def of(cls, result: "LabResult") -> "Graded":
+        return cls(result.model_dump_json().encode(), result.status, result.score,
+                   result.max_score, result.created_at)
+
+    def result(self) -> "LabResult":
+        return LabResult.model_validate_json(self.body)
 
 
 class SubmissionIn(BaseModel):

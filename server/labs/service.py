@@ -33,7 +33,7 @@ from typing import Any, Callable
 from server.grader import SandboxUnavailable
 from server.labs.driver import Runner, grade
 from server.labs.host import GradingHost
-from server.labs.models import LabResult
+from server.labs.models import Graded, LabResult
 from server.labs.registry import Lab
 
 #: grading threads; each mostly waits on its child, and the machine has two cores
@@ -102,6 +102,15 @@ def grade_submission(lab: Lab, code: str, runner: Runner, student_id: str,
         return runner.grade(lab, code, student_id=student_id, submission_id=submission_id,
                             seed=seed)
     return grade_in_process(lab, code, runner, student_id, submission_id, seed)
+
+
+def graded_submission(lab: Lab, code: str, runner: Runner, student_id: str,
+                      submission_id: str, seed: int | None = None) -> Graded:
+    """:func:`grade_submission`, the result as its JSON (as the grading process sent it)."""
+    if isinstance(runner, GradingHost):
+        return runner.grade_json(lab, code, student_id=student_id, submission_id=submission_id,
+                                 seed=seed)
+    return Graded.of(grade_in_process(lab, code, runner, student_id, submission_id, seed))
 
 
 class Refused(Exception):
@@ -296,6 +305,11 @@ class LabService:
               submission_id: str, seed: int | None = None) -> LabResult:
         """Grade on ``runner`` (see :func:`grade_submission`)."""
         return grade_submission(lab, code, runner, student_id, submission_id, seed)
+
+    def grade_json(self, lab: Lab, code: str, runner: Runner, student_id: str,
+                   submission_id: str, seed: int | None = None) -> Graded:
+        """Grade on ``runner`` (see :func:`graded_submission`)."""
+        return graded_submission(lab, code, runner, student_id, submission_id, seed)
 
     def shutdown(self) -> None:
         with self._lock:

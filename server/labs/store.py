@@ -49,6 +49,9 @@ class ResultWriter:
         self.db = db
         self.model = model
         self.table = model.__table__  # a mapped class's table
+        # one statement for every batch: built afresh, its cache key (≈ 40 µs) would be
+        # worked out again for each
+        self._insert = self.table.insert()
         self.batch = max(1, int(batch))
         self.busy_seconds = BUSY_SECONDS
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
@@ -112,7 +115,7 @@ class ResultWriter:
         conn = self._connection()
         try:
             for same in by_keys.values():
-                conn.execute(self.table.insert(), same)
+                conn.execute(self._insert, same)
             conn.commit()
         except BaseException:
             try:

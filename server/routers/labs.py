@@ -29,7 +29,7 @@ from ..db import Student, Submission, get_db
 from ..grader import SandboxUnavailable
 from ..grader.limits import CodeProblem
 from ..labs.driver import Runner, limits_of, new_id
-from ..labs.models import LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
+from ..labs.models import Graded, LabDetail, LabResult, LabSummary, SubmissionDetail, SubmissionIn
 from ..labs.registry import Lab, Registry, loaded_registry, registry
 from ..labs.store import ResultWriter, storage_problem
 from .errors import errors
@@ -184,31 +184,30 @@ def result_writer(db) -> ResultWriter:
 
 
 def _grade_then_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
-                      submission_id: str) -> tuple[LabResult, bytes, Future | None]:
-    """Runs on a grading thread: grade, serialise the answer, then hand the row to the writer
-    (the thread goes on to the next submission while it commits). Returns the result, its
-    JSON (the 201's body) and the commit's Future; code refused before running (status
-    "rejected") is answered but not stored (None)."""
+                      submission_id: str) -> tuple[Graded, bytes, Future | None]:
+    """Runs on a grading thread: grade, then hand the row to the writer (the thread goes on
+    to the next submission while it commits). Returns the result, its JSON (the 201's body,
+    as the grading process encoded it) and the commit's Future; code refused before running
+    (status "rejected") is answered but not stored (None)."""
     seed = secrets.randbits(63)   # the hidden inputs' seed, kept so a regrade draws the same
-    result = service.grade(lab, code, grader, student_id, submission_id, seed=seed)
-    body = result.model_dump_json().encode()
-    if result.status == "rejected":
-        return result, body, None
+    graded = service.grade_json(lab, code, grader, student_id, submission_id, seed=seed)
+    if graded.status == "rejected":
+        return graded, graded.body, None
     stored = result_writer(db).store(
-        id=result.id, lab_id=lab.id, student_id=student_id, code=code, status=result.status,
-        score=result.score, max_score=result.max_score, result=json.loads(body),
-        created_at=result.created_at, grading_seed=seed)
-    return result, body, stored
+        id=submission_id, lab_id=lab.id, student_id=student_id, code=code,
+        status=graded.status, score=graded.score, max_score=graded.max_score,
+        result=json.loads(graded.body), created_at=graded.created_at, grading_seed=seed)
+    return graded, graded.body, stored
 
 
 def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
                      submission_id: str) -> LabResult:
     """Grade, then wait until the result is committed."""
-    result, _body, stored = _grade_then_store(service, db, lab, code, grader, student_id,
+    graded, _body, stored = _grade_then_store(service, db, lab, code, grader, student_id,
                                               submission_id)
     if stored is not None:
         stored.result()
-    return result
+    return graded.result()
 
 
 @router.get("/submissions/{submission_id}", response_model=SubmissionDetail,
