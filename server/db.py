@@ -163,6 +163,8 @@ def write_target(sql: str) -> tuple[str, bool]:
     if m is None:
         return ANY_TABLE, True
     insert, conflict, table = m.groups()
+    if sql[m.end():].lstrip('"`]').startswith("."):      # schema.table: not told apart
+        return ANY_TABLE, True
     adds_only = insert is not None and (conflict or "").upper() != "REPLACE" \
         and not _UPSERT.search(sql)
     return table.lower(), not adds_only
