@@ -20,7 +20,10 @@ by the submissions graded in it:
 Threads are named from ``py-spy dump`` (their native ids); threads that ended during the run
 are in "(ended threads)". With ``spy=True`` py-spy also samples the two Python processes
 during the run and splits each thread's CPU over the functions it was in (blocking waits
-left out), for where a thread's share goes; those splits are samples, the table is exact.
+left out), for where a thread's share goes; those splits are samples, and rough ones: a
+thread waiting for the GIL after a system call (or for a lock) is seen at that line as if it
+ran, so under contention lines that release the GIL (pipe writes, ``os.urandom``, commits)
+are over-counted. The table itself (from /proc) is exact.
 """
 from __future__ import annotations
 
