@@ -14,7 +14,8 @@ Why reading from the highest rowid is complete: this process is SQLite's only wr
 :meth:`~server.db.Database.writes` assumes) and SQLite writes one transaction at a time, giving
 a new row (the app never names a rowid) a rowid above every row the table holds. A row
 committed after a read therefore has a higher rowid than every row that read saw, unless rows
-were deleted, which counts as an edit: the table is read in full. Each view is stamped with the
+were deleted, which counts as an edit: the table is read in full (nor does anything renumber
+rowids: the server runs no VACUUM, which may). Each view is stamped with the
 counts taken before its statements, so a write that lands while they run is read again next
 time. PostgreSQL (several processes write; ids are committed out of order) keeps nothing: the
 caller reads the class in full (:func:`~server.instructor.progress.stored_progress`).

@@ -1,8 +1,14 @@
 """The instructor's dashboard reads (``/api/instructor/students`` and the gradebook CSV) give
 exactly what the plain definition gives — per student ORM queries' worth of progress through
 the response model — on a seeded class, and again after each kind of change lands: their
-cheaper statements, the cache kept between writes and the JSON written without the model
-must never show a stale or different dashboard."""
+cheaper statements, the class view kept per table and folded forward by rowid
+(``server.instructor.classview``), the JSON and gradebook lines kept per student must never
+show a stale or different dashboard.
+
+Their cost is measured, not tested: in-process CPU per request with 300 students
+(``seed_class(client, 300)``), read twice with nothing written (kept), and after one quiz answer
+or one visit written (folded), beside a request that does no work (e.g. a 404), medians of a
+few dozen rounds."""
 from __future__ import annotations
 
 import csv
