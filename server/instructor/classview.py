@@ -94,6 +94,7 @@ class ClassView:
         self._rows: dict[str, dict] = {}
         self._progress: list[dict] = []
         self._items: list[dict] = []
+        self._counts: dict[str, list[int]] = quiz_counts(())   # quiz → first attempts per choice
 
     def snapshot(self, database: Database, conn: Callable[[], Connection]) -> Snapshot | None:
         """The view now (``conn()``: a connection to read with), or None where nothing can be
@@ -168,9 +169,7 @@ class ClassView:
         if dirty or ordered or self._state is None:
             self._progress = [self._rows[sid] for _, sid in self._order]
         if items_changed or self._state is None:
-            self._items = items_of_counts(quiz_counts(
-                (quiz, mark["first_choice"]) for marks in self._quizzes.values()
-                for quiz, mark in marks.items()))
+            self._items = items_of_counts(self._counts)
         return Snapshot(self._progress, self._items)
 
     def _row(self, sid: str) -> dict:
@@ -227,8 +226,8 @@ class ClassView:
         first attempt was added (the item analysis changes)."""
         old = self._quizzes
         if how == "all":
-            self._quizzes = {}
-        quizzes = self._quizzes
+            self._quizzes, self._counts = {}, quiz_counts(())
+        quizzes, counts = self._quizzes, self._counts
         copied: set[str] = set()
         new_key: set[str] = set()
         firsts = how == "all"
@@ -244,6 +243,9 @@ class ClassView:
                                "first_correct": correct}
                 new_key.add(sid)
                 firsts = True
+                c = counts.get(quiz)       # the item analysis: first attempts per choice
+                if c is not None and 0 <= choice < len(c):
+                    c[choice] += 1
             else:
                 marks[quiz] = {**mark, "attempts": mark["attempts"] + 1,
                                "correct": mark["correct"] or bool(correct)}
@@ -298,19 +300,20 @@ def class_view(state) -> ClassView:  # noqa: ANN001 - the app's state
 
 
 class Memo:
-    """Text made of a student's dict, kept while the same dict object is current (the view
-    never changes a dict it handed out, so the same object means the same text)."""
+    """Text made of a student's dict (and of ``extra`` arguments), kept while the same dict
+    object is current and the arguments are equal (the view never changes a dict it handed
+    out, so the same object means the same text)."""
 
-    def __init__(self, make: Callable[[dict], Any]) -> None:
+    def __init__(self, make: Callable[..., Any]) -> None:
         self._make = make
-        self._kept: dict[str, tuple[dict, Any]] = {}
+        self._kept: dict[str, tuple[dict, tuple, Any]] = {}
 
-    def __call__(self, row: dict) -> Any:
+    def __call__(self, row: dict, *extra: Any) -> Any:
         kept = self._kept.get(row["id"])
-        if kept is not None and kept[0] is row:
-            return kept[1]
-        value = self._make(row)
-        self._kept[row["id"]] = (row, value)     # holds the dict: its id is not reused
+        if kept is not None and kept[0] is row and kept[1] == extra:
+            return kept[2]
+        value = self._make(row, *extra)
+        self._kept[row["id"]] = (row, extra, value)   # holds the dict: its id is not reused
         return value
 
 

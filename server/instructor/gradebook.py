@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
-from typing import Callable
+from typing import Callable, Iterable
 
 from .. import content
 from ..labs.registry import registry
@@ -35,12 +35,16 @@ def items() -> list[tuple[str, str, float]]:
     return quizzes + labs
 
 
-def _ids() -> tuple[list[str], list[str]]:
-    return ([q.id for q in content.quizzes()],
-            [lab.id for lab in sorted(registry().all(), key=lambda l: l.chapter)])
+#: the ids of the quizzes and of the labs, in the gradebook's order
+Ids = tuple[tuple[str, ...], tuple[str, ...]]
 
 
-def row(s: dict, quiz_ids: list[str], lab_ids: list[str]) -> dict:
+def ids() -> Ids:
+    return (tuple(q.id for q in content.quizzes()),
+            tuple(lab.id for lab in sorted(registry().all(), key=lambda l: l.chapter)))
+
+
+def row(s: dict, quiz_ids: Iterable[str], lab_ids: Iterable[str]) -> dict:
     """One student of :func:`rows`."""
     marks = {q: 1 if s["quizzes"].get(q, {}).get("first_correct") else 0 for q in quiz_ids}
     best = {lab: float(s["labs"][lab]["best"]) if lab in s["labs"] else 0.0 for lab in lab_ids}
@@ -52,7 +56,7 @@ def row(s: dict, quiz_ids: list[str], lab_ids: list[str]) -> dict:
 def rows(progress: list[dict]) -> list[dict]:
     """Per student of ``progress`` (:func:`~server.instructor.progress.class_progress`): quiz
     first-attempt marks (1/0), each lab's best score, and the total."""
-    quiz_ids, lab_ids = _ids()
+    quiz_ids, lab_ids = ids()
     return [row(s, quiz_ids, lab_ids) for s in progress]
 
 
@@ -67,9 +71,9 @@ def plain_head() -> str:
     return _line(["id", "name", "email", *(i for i, _, _ in items()), "total"])
 
 
-def plain_line(s: dict) -> str:
-    """A student's row of :func:`plain` (``s``: their progress)."""
-    quiz_ids, lab_ids = _ids()
+def plain_line(s: dict, of: Ids) -> str:
+    """A student's row of :func:`plain` (``s``: their progress, ``of``: :func:`ids`)."""
+    quiz_ids, lab_ids = of
     r = row(s, quiz_ids, lab_ids)
     return _line([r["id"], r["name"], r["email"], *(r["scores"][i] for i in quiz_ids + lab_ids),
                   r["total"]])
@@ -82,21 +86,23 @@ def canvas_head() -> str:
         + _line(["Points Possible", "", "", "", "", *(p for _, _, p in its)])
 
 
-def canvas_line(s: dict) -> str:
+def canvas_line(s: dict, of: Ids) -> str:
     """A student's row of :func:`canvas`."""
-    quiz_ids, lab_ids = _ids()
+    quiz_ids, lab_ids = of
     r = row(s, quiz_ids, lab_ids)
     return _line([r["name"], r["id"], r["email"], r["email"], "",
                   *(r["scores"][i] for i in quiz_ids + lab_ids)])
 
 
-def plain(progress: list[dict], line: Callable[[dict], str] = plain_line) -> str:
+def plain(progress: list[dict], line: Callable[[dict, Ids], str] = plain_line) -> str:
     """One row per student: id, name, email, each item (:func:`items`), total. ``line``: how
     a student's row is made (e.g. kept per student)."""
-    return "\ufeff" + plain_head() + "".join(line(s) for s in progress)
+    of = ids()
+    return "\ufeff" + plain_head() + "".join([line(s, of) for s in progress])
 
 
-def canvas(progress: list[dict], line: Callable[[dict], str] = canvas_line) -> str:
+def canvas(progress: list[dict], line: Callable[[dict, Ids], str] = canvas_line) -> str:
     """Canvas's gradebook import: Student, ID, SIS User ID, SIS Login ID, Section, then one
     ``Title (id)`` column per item, a ``Points Possible`` row first."""
-    return "\ufeff" + canvas_head() + "".join(line(s) for s in progress)
+    of = ids()
+    return "\ufeff" + canvas_head() + "".join([line(s, of) for s in progress])

@@ -131,12 +131,13 @@ def quiz_counts(firsts: Iterable[tuple[str, int]]) -> dict[str, list[int]]:
 
 
 def items_of_counts(counts: dict[str, list[int]]) -> list[dict]:
+    """The item analysis of :func:`quiz_counts` (its lists copied: they may be counted on)."""
     out = []
     for q in content.quizzes():
         c = counts[q.id]
         n = sum(c)
         out.append({"id": q.id, "chapter": q.chapter, "question": q.question,
                     "choices": list(q.choices), "answer": q.answer, "first_attempts": n,
-                    "counts": c, "shares": [round(x / n, 4) if n else 0.0 for x in c],
+                    "counts": list(c), "shares": [round(x / n, 4) if n else 0.0 for x in c],
                     "correct_share": round(c[q.answer] / n, 4) if n else 0.0})
     return out
