@@ -74,11 +74,18 @@ def children(pid: int) -> list[int]:
         return []
 
 
+def _py_spy() -> str | None:
+    """py-spy on the PATH, or beside this interpreter (a venv not activated)."""
+    beside = Path(sys.executable).with_name("py-spy")
+    return shutil.which("py-spy") or (str(beside) if beside.exists() else None)
+
+
 def thread_names(pid: int) -> dict[int, str]:
     """Native thread id → Python thread name (py-spy dump), digits at the end dropped."""
-    if not shutil.which("py-spy"):
+    spy = _py_spy()
+    if spy is None:
         return {}
-    out = subprocess.run(["py-spy", "dump", "--nonblocking", "-p", str(pid)],
+    out = subprocess.run([spy, "dump", "--nonblocking", "-p", str(pid)],
                          capture_output=True, text=True, timeout=30).stdout
     return {int(tid): re.sub(r"[-_ ]?\d+$", "", name) or name
             for tid, name in re.findall(r'^Thread (\d+) \([a-z]+\): "([^"]*)"', out, re.M)}
@@ -153,7 +160,7 @@ def measure(lab_id: str, clients: int, per_client: int, spy: bool = False) -> di
             spies = []
             if spy:
                 spies = [subprocess.Popen(
-                    ["py-spy", "record", "--nonblocking", "-r", "200", "-f", "raw", "-t", "-o",
+                    [_py_spy() or "py-spy", "record", "--nonblocking", "-r", "200", "-f", "raw", "-t", "-o",
                      f"{d}/{pid}.raw", "-p", str(pid)], stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL) for pid in (web, grading)]
                 time.sleep(1.0)
