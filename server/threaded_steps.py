@@ -5,7 +5,11 @@ One worker shared by every session. A second was tried (a step's numpy calls let
 GIL, so two sessions' rounds could overlap): on the 2-core target, 20 gail sessions at 5 fps
 then cost 18.3 ms of CPU a frame instead of 10.4 and got 76 frames/s instead of 100 — two
 threads passing the GIL back and forth between hundreds of small numpy calls a round, and
-competing with the event loop for the second core. One step at a time per session: its
+competing with the event loop for the second core. Nor did the worker handing the GIL to the
+event loop sooner help 20 gail sessions starting at once (first frame after ``run``, median
+of 7 runs on a loaded host: 166 ms as is, 170 with ``sys.setswitchinterval(0.001)``; of 3:
+166 with 0.0002, and a ``time.sleep(0)`` between a round's parts or D's steps made p99 worse):
+their first frames wait mostly in this worker's queue, a round each ahead of them. One step at a time per session: its
 run task awaits each step before asking for the next. A step cancelled before it starts
 (pause, close) never runs; once running it cannot be stopped, so it finishes on its own and
 ``settle()`` waits for it before anything else touches the sim.
