@@ -216,18 +216,23 @@ def shared_regrades(db: Database):
 
     class SharedRegrades(Regrades):
         WRITE_EVERY = 0.5
+        #: a run's row is written by the thread that starts it and by the run's own thread:
+        #: one at a time (else both may find no row and both insert it), each with the status
+        #: as it is when its turn comes
+        _writing = threading.Lock()
 
         def _write(self, job) -> None:
-            status = jsonable_encoder(job.status())
-            with db.session() as s:
-                row = s.get(RegradeRun, job.id)
-                if row is None:
-                    s.add(RegradeRun(id=job.id, lab_id=job.lab_id, status=status))
-                else:
-                    row.status = status
-                    row.updated_at = utcnow()
-                s.commit()
-            job._written = time.monotonic()
+            with self._writing:
+                status = jsonable_encoder(job.status())
+                with db.session() as s:
+                    row = s.get(RegradeRun, job.id)
+                    if row is None:
+                        s.add(RegradeRun(id=job.id, lab_id=job.lab_id, status=status))
+                    else:
+                        row.status = status
+                        row.updated_at = utcnow()
+                    s.commit()
+                job._written = time.monotonic()
 
         def start(self, db_, lab, grader, on_done=None):
             with db.session() as s:
