@@ -149,6 +149,8 @@ def main(ctrl_fd: int, limits_json: str) -> None:
                     return  # the server went away
                 if len(data) == FORK.size:
                     _fork(ctrl, FORK.unpack(data)[0], limits, empty_root, child, layers)
+    except (BrokenPipeError, ConnectionResetError):
+        return  # the server went away while a child's exit was being reported to it
     finally:
         try:
             os.rmdir(os.path.basename(empty_root), dir_fd=tmp_fd)

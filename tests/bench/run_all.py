@@ -72,11 +72,11 @@ def run(cmd: list[str], timeout: float, env: dict | None = None,
 
 
 def json_line(out: str, prefix: str = "JSON ") -> dict | None:
+    """The last line of ``out`` that is ``prefix`` and a JSON object (lines after it, e.g. a
+    child process's complaint on stderr, are passed over)."""
     for line in reversed(out.splitlines()):
-        if line.startswith(prefix):
+        if line.startswith(prefix + "{"):
             return json.loads(line[len(prefix):])
-        if not prefix and line.startswith("{"):
-            return json.loads(line)
     return None
 
 
