@@ -31,7 +31,7 @@ from sqlalchemy import Connection, bindparam, literal_column, select
 
 from ..db import ANY_TABLE, ChapterVisit, Database, QuizAttempt, Student, Submission
 from . import gradebook
-from .progress import _RUNS, _raw, _utc, items_of_counts, quiz_counts
+from .progress import _RUNS, _raw, _utc, first_mark, items_of_counts, quiz_counts
 
 ROWID: Any = literal_column("rowid")
 AFTER: Any = bindparam("after")
@@ -238,9 +238,7 @@ class ClassView:
             marks = quizzes[sid]
             mark = marks.get(quiz)
             if mark is None:
-                correct = bool(correct)
-                marks[quiz] = {"attempts": 1, "correct": correct, "first_choice": choice,
-                               "first_correct": correct}
+                marks[quiz] = first_mark(choice, correct)
                 new_key.add(sid)
                 firsts = True
                 c = counts.get(quiz)       # the item analysis: first attempts per choice

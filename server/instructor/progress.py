@@ -47,6 +47,12 @@ _LABS = select(Submission.student_id, Submission.lab_id, func.count(), func.max(
     .group_by(Submission.student_id, Submission.lab_id)
 
 
+def first_mark(choice: int, correct) -> dict:
+    """A student's mark for a quiz after their first attempt at it."""
+    correct = bool(correct)
+    return {"attempts": 1, "correct": correct, "first_choice": choice, "first_correct": correct}
+
+
 def stored_progress(conn: Connection) -> list[dict]:
     """:func:`class_progress` of what the database holds (plain rows, no ORM objects)."""
     opened = {sid: sorted(map(int, chapters.split(","))) for sid, chapters in conn.execute(_VISITS)}
@@ -62,9 +68,7 @@ def stored_progress(conn: Connection) -> list[dict]:
         marks = quizzes[sid]
         mark = marks.get(quiz)
         if mark is None:
-            correct = bool(correct)
-            marks[quiz] = {"attempts": 1, "correct": correct, "first_choice": choice,
-                           "first_correct": correct}
+            marks[quiz] = first_mark(choice, correct)
         else:
             mark["attempts"] += 1
             if correct:
