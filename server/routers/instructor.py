@@ -277,11 +277,18 @@ class SubmissionPage(BaseModel):
     items: list[SubmissionRow]
 
 
+_SUBMISSION_PAGE = TypeAdapter(SubmissionPage)
+_SUBMISSION_COLUMNS = (Submission.id, Submission.lab_id, Submission.student_id, Student.name,
+                       Submission.status, Submission.score, Submission.max_score,
+                       Submission.created_at, Submission.regraded_at, Submission.code,
+                       Submission.result)
+
+
 @router.get("/submissions", response_model=SubmissionPage)
 def submissions(lab_id: str | None = Query(None, max_length=64),
                 student_id: str | None = Query(None, max_length=32),
                 limit: int = Query(50, ge=1, le=200), offset: int = Query(0, ge=0),
-                db: Session = Depends(get_db)) -> dict:
+                db: Session = Depends(get_db)) -> Response:
     """Submissions with code and result, newest first; filter by lab and/or student."""
     where = []
     if lab_id:
@@ -289,15 +296,21 @@ def submissions(lab_id: str | None = Query(None, max_length=64),
     if student_id:
         where.append(Submission.student_id == student_id)
     total = db.scalar(select(func.count()).select_from(Submission).where(*where))
-    rows = db.execute(select(Submission, Student.name).join(Student, Student.id == Submission.student_id)
+    # the columns, not ORM objects; a page of code and results (≈ 100 KB for 50) validated
+    # and written by the model in one pass each, not validated, converted and dumped again
+    rows = db.execute(select(*_SUBMISSION_COLUMNS)
+                      .join(Student, Student.id == Submission.student_id)
                       .where(*where).order_by(Submission.created_at.desc(), Submission.id)
                       .limit(limit).offset(offset)).all()
-    items = [{"id": s.id, "lab_id": s.lab_id, "student_id": s.student_id, "student_name": name,
-              "status": s.status, "score": s.score, "max_score": s.max_score,
-              "created_at": s.created_at, "regraded_at": s.regraded_at, "code": s.code,
-              "message": (s.result or {}).get("message"),
-              "tests": (s.result or {}).get("tests", [])} for s, name in rows]
-    return {"total": total, "offset": offset, "limit": limit, "items": items}
+    items = [{"id": sid, "lab_id": lab, "student_id": student, "student_name": name,
+              "status": status, "score": score, "max_score": max_score,
+              "created_at": created, "regraded_at": regraded, "code": code,
+              "message": (result or {}).get("message"), "tests": (result or {}).get("tests", [])}
+             for sid, lab, student, name, status, score, max_score, created, regraded, code, result
+             in rows]
+    page = {"total": total, "offset": offset, "limit": limit, "items": items}
+    return Response(_SUBMISSION_PAGE.dump_json(_SUBMISSION_PAGE.validate_python(page)),
+                    media_type="application/json")
 
 
 class Change(BaseModel):
