@@ -249,11 +249,7 @@ class ClassView:
                                "correct": mark["correct"] or bool(correct)}
         for sid in new_key:               # the quizzes in SQLite's order, as a full read has them
             quizzes[sid] = dict(sorted(quizzes[sid].items()))
-        if how == "all":
-            dirty.update(sid for sid in quizzes.keys() | old.keys()
-                         if list(quizzes.get(sid, {}).items()) != list(old.get(sid, {}).items()))
-        else:
-            dirty.update(copied)
+        dirty.update(_changed(how, quizzes, old, copied))
         return firsts
 
     def _read_labs(self, rows: list, how: str, dirty: set[str]) -> None:
@@ -282,11 +278,16 @@ class ClassView:
                               "last_at": _utc(created) if newer else mark["last_at"]}
         for sid in new_key:
             labs[sid] = dict(sorted(labs[sid].items()))
-        if how == "all":
-            dirty.update(sid for sid in labs.keys() | old.keys()
-                         if list(labs.get(sid, {}).items()) != list(old.get(sid, {}).items()))
-        else:
-            dirty.update(copied)
+        dirty.update(_changed(how, labs, old, copied))
+
+
+def _changed(how: str, new: dict[str, dict], old: dict[str, dict], copied: set[str]) -> set[str]:
+    """The students whose marks differ between ``old`` and ``new``: after a full read, those
+    whose marks (in their order) are not what they were; after a fold, those it touched."""
+    if how != "all":
+        return copied
+    return {sid for sid in new.keys() | old.keys()
+            if list(new.get(sid, {}).items()) != list(old.get(sid, {}).items())}
 
 
 def class_view(state) -> ClassView:  # noqa: ANN001 - the app's state
