@@ -153,11 +153,11 @@ async def submit(lab_id: str, body: SubmissionIn, request: Request,
         service.cancel(admission)
         raise
     try:
-        _result, body, stored = await asyncio.wrap_future(future)
+        graded, stored = await asyncio.wrap_future(future)
         if stored is not None:   # the 201 goes out only once the result is on disk
             await asyncio.wrap_future(stored)
-        # serialised on the grading thread: the event loop only sends the bytes
-        return Response(body, status_code=201, media_type="application/json")  # type: ignore[return-value]
+        # serialised by the grading process: the event loop only sends the bytes
+        return Response(graded.body, status_code=201, media_type="application/json")  # type: ignore[return-value]
     except SandboxUnavailable as e:
         raise HTTPException(503, f"Grading is unavailable on this server ({e}). Your code was "
                                  f"not stored; try again in a minute.") from None
@@ -184,27 +184,27 @@ def result_writer(db) -> ResultWriter:
 
 
 def _grade_then_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
-                      submission_id: str) -> tuple[Graded, bytes, Future | None]:
+                      submission_id: str) -> tuple[Graded, Future | None]:
     """Runs on a grading thread: grade, then hand the row to the writer (the thread goes on
-    to the next submission while it commits). Returns the result, its JSON (the 201's body,
-    as the grading process encoded it) and the commit's Future; code refused before running
+    to the next submission while it commits). Returns the result (its ``body``, the 201's, as
+    the grading process encoded it) and the commit's Future; code refused before running
     (status "rejected") is answered but not stored (None)."""
     seed = secrets.randbits(63)   # the hidden inputs' seed, kept so a regrade draws the same
     graded = service.grade_json(lab, code, grader, student_id, submission_id, seed=seed)
     if graded.status == "rejected":
-        return graded, graded.body, None
+        return graded, None
     stored = result_writer(db).store(
         id=submission_id, lab_id=lab.id, student_id=student_id, code=code,
         status=graded.status, score=graded.score, max_score=graded.max_score,
         result=json.loads(graded.body), created_at=graded.created_at, grading_seed=seed)
-    return graded, graded.body, stored
+    return graded, stored
 
 
 def _grade_and_store(service: LabService, db, lab: Lab, code: str, grader, student_id: str,
                      submission_id: str) -> LabResult:
     """Grade, then wait until the result is committed."""
-    graded, _body, stored = _grade_then_store(service, db, lab, code, grader, student_id,
-                                              submission_id)
+    graded, stored = _grade_then_store(service, db, lab, code, grader, student_id,
+                                       submission_id)
     if stored is not None:
         stored.result()
     return graded.result()
